@@ -1,0 +1,184 @@
+"""Map folder (``map.yaml`` + lane raster + optional GeoJSON vector layer), ROS map_server style.
+
+Pixel convention used by :meth:`LaneMap.world_to_pixel`: continuous (col, row) with integer values at
+pixel centres (the OpenCV ``remap`` convention); row 0 is the top edge (largest y), as SPEC.md says.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from . import FormatError, load_yaml, number_list, require
+
+LINE_KINDS = ("solid", "dashed", "stop", "crossing", "other")
+
+
+@dataclass
+class LaneMap:
+    image: np.ndarray            # (H, W) uint8, 255 = road paint
+    resolution: float            # metres per pixel
+    origin: tuple[float, float]  # map-frame (x0, y0) of the lower-left corner of the lower-left pixel
+    features: list[dict] = field(default_factory=list)  # GeoJSON features (LineString/Polygon), metres
+    path: Path | None = None     # folder it was read from
+    routes: dict[str, "Route"] = field(default_factory=dict)  # fgloc extension: driveable routes
+
+    @property
+    def height(self) -> int:
+        return int(self.image.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.image.shape[1])
+
+    @property
+    def extent(self) -> tuple[float, float, float, float]:
+        """(x_min, x_max, y_min, y_max) in metres."""
+        x0, y0 = self.origin
+        return x0, x0 + self.width * self.resolution, y0, y0 + self.height * self.resolution
+
+    def world_to_pixel(self, xy) -> np.ndarray:
+        """Map-frame metres (..., 2) -> continuous (col, row), integers at pixel centres."""
+        xy = np.asarray(xy, float)
+        col = (xy[..., 0] - self.origin[0]) / self.resolution - 0.5
+        row = self.height - (xy[..., 1] - self.origin[1]) / self.resolution - 0.5
+        return np.stack([col, row], axis=-1)
+
+    def pixel_to_world(self, cr) -> np.ndarray:
+        cr = np.asarray(cr, float)
+        x = self.origin[0] + (cr[..., 0] + 0.5) * self.resolution
+        y = self.origin[1] + (self.height - cr[..., 1] - 0.5) * self.resolution
+        return np.stack([x, y], axis=-1)
+
+    def world_to_pixel_matrix(self) -> np.ndarray:
+        """3x3 affine matrix taking homogeneous map metres to (col, row, 1)."""
+        r = self.resolution
+        return np.array([[1 / r, 0, -self.origin[0] / r - 0.5],
+                         [0, -1 / r, self.height + self.origin[1] / r - 0.5],
+                         [0, 0, 1]])
+
+    def features_of_kind(self, kind: str) -> list[dict]:
+        return [f for f in self.features if f.get("properties", {}).get("kind") == kind]
+
+
+@dataclass
+class Route:
+    """A driveable route (fgloc extension to the SPEC map): the lane centre line in driving order."""
+
+    name: str
+    points: np.ndarray           # (N, 2) map metres, driving order
+    closed: bool = True          # a lap: the last point connects back to the first
+    properties: dict = field(default_factory=dict)
+
+
+def _map_yaml(path: Path) -> Path:
+    return path / "map.yaml" if path.is_dir() else path
+
+
+def read_map(path: str | Path) -> LaneMap:
+    """Read a map folder (or its ``map.yaml``)."""
+    yml = _map_yaml(Path(path))
+    d = load_yaml(yml)
+    image_name = require(d, "image", yml, str)
+    res = require(d, "resolution", yml, (int, float))
+    if res <= 0:
+        raise FormatError(yml, f"field 'resolution' must be positive, got {res}")
+    origin = number_list(d, "origin", yml, length=(2, 3))
+    if len(origin) == 3 and abs(origin[2]) > 1e-12:
+        raise FormatError(yml, f"field 'origin' yaw must be 0 (SPEC), got {origin[2]}")
+    negate = d.get("negate", 0)
+    if negate not in (0, 1):
+        raise FormatError(yml, f"field 'negate' must be 0 or 1, got {negate!r}")
+    img_path = yml.parent / image_name
+    if not img_path.is_file():
+        raise FormatError(yml, f"field 'image': map image {img_path} does not exist")
+    img = cv2.imread(str(img_path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise FormatError(img_path, "cannot be read as an image (field 'image' of map.yaml)")
+    if negate:
+        img = 255 - img
+    features: list[dict] = []
+    if d.get("vector"):
+        vpath = yml.parent / require(d, "vector", yml, str)
+        features = _read_geojson(vpath)
+    routes = _read_routes(yml.parent / require(d, "routes", yml, str)) if d.get("routes") else {}
+    return LaneMap(img, float(res), (origin[0], origin[1]), features, yml.parent, routes)
+
+
+def _read_routes(path: Path) -> dict[str, Route]:
+    """``routes.geojson``: a FeatureCollection of LineStrings with properties {name, closed, ...}."""
+    if not path.is_file():
+        raise FormatError(path, "routes file named by field 'routes' of map.yaml does not exist")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise FormatError(path, f"not valid JSON ({e})") from None
+    routes: dict[str, Route] = {}
+    for i, f in enumerate(data.get("features", []) if isinstance(data, dict) else []):
+        props = dict(f.get("properties") or {})
+        geom = f.get("geometry") or {}
+        name = props.pop("name", None)
+        if not isinstance(name, str) or geom.get("type") != "LineString":
+            raise FormatError(path, f"feature {i}: a route needs properties.name and a LineString geometry")
+        pts = np.asarray(geom.get("coordinates"), float)
+        if pts.ndim != 2 or pts.shape[0] < 2 or pts.shape[1] < 2:
+            raise FormatError(path, f"feature {i} ({name}): needs at least 2 points")
+        routes[name] = Route(name, pts[:, :2], bool(props.pop("closed", True)), props)
+    if not routes:
+        raise FormatError(path, "holds no routes")
+    return routes
+
+
+def _read_geojson(path: Path) -> list[dict]:
+    if not path.is_file():
+        raise FormatError(path, "vector layer named by field 'vector' of map.yaml does not exist")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise FormatError(path, f"not valid JSON ({e})") from None
+    if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
+        raise FormatError(path, "must be a GeoJSON FeatureCollection")
+    feats = data.get("features")
+    if not isinstance(feats, list):
+        raise FormatError(path, "field 'features' must be a list")
+    for i, f in enumerate(feats):
+        geom = f.get("geometry") if isinstance(f, dict) else None
+        if not isinstance(geom, dict) or geom.get("type") not in ("LineString", "Polygon", "MultiLineString"):
+            raise FormatError(path, f"feature {i}: geometry must be a LineString or Polygon")
+        kind = (f.get("properties") or {}).get("kind")
+        if kind not in LINE_KINDS:
+            raise FormatError(path, f"feature {i}: properties.kind must be one of {LINE_KINDS}, got {kind!r}")
+    return feats
+
+
+def write_map(m: LaneMap, folder: str | Path, image_name: str = "lanes.png", comment: str | None = None) -> Path:
+    """Write ``map.yaml``, the raster and (when there are features) ``lanes.geojson`` into ``folder``."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    img = np.asarray(m.image)
+    if img.dtype != np.uint8 or img.ndim != 2:
+        raise ValueError("map image must be a 2-D uint8 array")
+    if not cv2.imwrite(str(folder / image_name), img):
+        raise OSError(f"could not write {folder / image_name}")
+    d = {"image": image_name, "resolution": float(m.resolution),
+         "origin": [float(m.origin[0]), float(m.origin[1]), 0.0], "negate": 0}
+    if m.features:
+        d["vector"] = "lanes.geojson"
+        (folder / "lanes.geojson").write_text(
+            json.dumps({"type": "FeatureCollection", "features": m.features}, indent=1), encoding="utf-8")
+    if m.routes:
+        d["routes"] = "routes.geojson"
+        feats = [{"type": "Feature", "properties": {"name": r.name, "closed": r.closed, **r.properties},
+                  "geometry": {"type": "LineString", "coordinates": np.round(r.points, 4).tolist()}}
+                 for r in m.routes.values()]
+        (folder / "routes.geojson").write_text(
+            json.dumps({"type": "FeatureCollection", "features": feats}), encoding="utf-8")
+    text = yaml.safe_dump(d, sort_keys=False, default_flow_style=None)
+    if comment:
+        text = "".join(f"# {line}\n" for line in comment.splitlines()) + text
+    (folder / "map.yaml").write_text(text, encoding="utf-8")
+    return folder
