@@ -18,8 +18,8 @@ from .formats.camera import CameraModel
 
 @dataclass(frozen=True)
 class BevGrid:
-    x_min: float = 1.0       # m ahead of the reference point, near edge
-    x_max: float = 7.0       # m ahead, far edge
+    x_min: float = 1.5       # m ahead of the reference point, near edge
+    x_max: float = 7.5       # m ahead, far edge
     y_max: float = 3.0       # m, half width
     resolution: float = 0.02  # m per pixel
 

@@ -22,8 +22,8 @@ class Section(BaseModel):
 class BevConfig(Section):
     """The bird's-eye-view region in the vehicle frame and its raster."""
 
-    x_min: float = Field(1.0, description="nearest ground distance ahead of the reference point, m")
-    x_max: float = Field(7.0, description="farthest ground distance ahead, m")
+    x_min: float = Field(1.5, description="nearest ground distance ahead of the reference point, m")
+    x_max: float = Field(7.5, description="farthest ground distance ahead, m")
     y_max: float = Field(3.0, description="half width of the region (left and right of the axis), m")
     resolution: float = Field(0.02, gt=0, description="BEV metres per pixel")
 
