@@ -26,6 +26,7 @@ class LaneMap:
     features: list[dict] = field(default_factory=list)  # GeoJSON features (LineString/Polygon), metres
     path: Path | None = None     # folder it was read from
     routes: dict[str, "Route"] = field(default_factory=dict)  # fgloc extension: driveable routes
+    road: np.ndarray | None = None  # fgloc extension: (H, W) uint8 road surface, 255 = asphalt, same grid
 
     @property
     def height(self) -> int:
@@ -106,7 +107,22 @@ def read_map(path: str | Path) -> LaneMap:
         vpath = yml.parent / require(d, "vector", yml, str)
         features = _read_geojson(vpath)
     routes = _read_routes(yml.parent / require(d, "routes", yml, str)) if d.get("routes") else {}
-    return LaneMap(img, float(res), (origin[0], origin[1]), features, yml.parent, routes)
+    road = _read_road(yml, require(d, "road", yml, str), img.shape) if d.get("road") else None
+    return LaneMap(img, float(res), (origin[0], origin[1]), features, yml.parent, routes, road)
+
+
+def _read_road(yml: Path, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Optional road-surface raster (fgloc extension): 8-bit grayscale on the lane raster's grid."""
+    path = yml.parent / name
+    if not path.is_file():
+        raise FormatError(yml, f"field 'road': road image {path} does not exist")
+    road = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if road is None:
+        raise FormatError(path, "cannot be read as an image (field 'road' of map.yaml)")
+    if road.shape != shape:
+        raise FormatError(yml, f"field 'road': {path.name} is {road.shape[1]}x{road.shape[0]} px but the "
+                               f"lane image is {shape[1]}x{shape[0]}; they must share one grid")
+    return road
 
 
 def _read_routes(path: Path) -> dict[str, Route]:
@@ -156,7 +172,8 @@ def _read_geojson(path: Path) -> list[dict]:
 
 
 def write_map(m: LaneMap, folder: str | Path, image_name: str = "lanes.png", comment: str | None = None) -> Path:
-    """Write ``map.yaml``, the raster and (when there are features) ``lanes.geojson`` into ``folder``."""
+    """Write ``map.yaml``, the raster and (when there are features) ``lanes.geojson`` into ``folder``;
+    also ``routes.geojson`` and ``road.png`` when the map has routes or a road surface."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     img = np.asarray(m.image)
@@ -170,6 +187,13 @@ def write_map(m: LaneMap, folder: str | Path, image_name: str = "lanes.png", com
         d["vector"] = "lanes.geojson"
         (folder / "lanes.geojson").write_text(
             json.dumps({"type": "FeatureCollection", "features": m.features}, indent=1), encoding="utf-8")
+    if m.road is not None:
+        road = np.asarray(m.road)
+        if road.dtype != np.uint8 or road.shape != img.shape:
+            raise ValueError(f"road surface must be a uint8 array of the map image's shape {img.shape}")
+        if not cv2.imwrite(str(folder / "road.png"), road):
+            raise OSError(f"could not write {folder / 'road.png'}")
+        d["road"] = "road.png"
     if m.routes:
         d["routes"] = "routes.geojson"
         feats = [{"type": "Feature", "properties": {"name": r.name, "closed": r.closed, **r.properties},
