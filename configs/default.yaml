@@ -5,18 +5,151 @@ bev:
   x_max: 7.5  # farthest ground distance ahead, m
   y_max: 3.0  # half width of the region (left and right of the axis), m
   resolution: 0.02  # BEV metres per pixel
-# Lane-paint mask: blur + HSV thresholds on the BEV.
+# Lane-paint mask: ROI, Gaussian blur, HSV thresholds (exposure-adaptive), morphological clean-up.
 lanes:
-  preset: white  # threshold preset: white paint on asphalt, Duckietown tape, brightness only, or custom
-# Visual odometry between consecutive BEV frames.
+  preset: white  # threshold preset: white paint on asphalt, Duckietown white/yellow/red tape, brightness only (grayscale cameras), or custom (hsv_ranges)
+  hsv_ranges: null  # per colour name a list of [h_lo, h_hi, s_lo, s_hi, v_lo, v_hi] (OpenCV HSV: h 0-179, s and v 0-255), inclusive; replaces the preset's table; required for preset custom
+  colours: null  # colours that make the mask (default: all of the table)
+  blur_sigma_px: 1.0  # Gaussian blur before thresholding, BEV px (0 = off)
+  adaptive: true  # scale the v thresholds by the frame's road brightness (exposure)
+  reference_road_v: null  # road brightness (v, 0-255) the v thresholds are tuned for (default: the preset's)
+  adaptive_percentile: 50.0  # percentile of v over the ROI taken as the road brightness (paint must cover less than the rest)
+  adaptive_gain: [0.4, 1.6]  # clamp of the threshold scale factor
+  adaptive_noise_k: 4.0  # keep the v threshold this many road-noise standard deviations (from the inter-quartile range) above the road (0 = off)
+  roi: [0.0, 1.0, 0.0, 1.0]  # BEV region used, fractions of the raster: top, bottom, left, right
+  valid_erode_px: 2  # shrink the camera's valid BEV region by this, px
+  open_px: 0  # morphological opening kernel (removes specks), px (0 = off)
+  close_px: 0  # morphological closing kernel (fills gaps), px (0 = off)
+# Visual odometry between consecutive BEV frames: features, robust rigid fit, step covariance.
 odometry:
-  frontend: orb  # feature front end
-# Particle-filter measurement front end.
+  frontend: lk  # feature front end: orb (ORB + BF Hamming), gftt / fast (corners + ORB descriptors + BF Hamming), lk (GFTT corners tracked by pyramidal Lucas-Kanade); star needs opencv-contrib (absent)
+  blur_sigma: 1.0  # Gaussian blur before detection (common scale), BEV px
+  max_features: 300  # keypoints per frame at most
+  fast_threshold: 12  # FAST threshold (orb and fast front ends), grey levels
+  gftt_quality: 0.005  # GFTT quality level relative to the best corner
+  min_distance_px: 7.0  # GFTT minimum distance between corners, BEV px
+  patch_size: 21  # ORB descriptor patch size, BEV px
+  orb_levels: 3  # ORB pyramid levels (the BEV is metric: scale hardly changes)
+  match: crosscheck  # BF matching: cross-check or ratio test
+  ratio: 0.8  # Lowe ratio for match=ratio
+  lk_window: 15  # Lucas-Kanade window, BEV px
+  lk_levels: 2  # Lucas-Kanade pyramid levels above the base
+  valid_erode_px: 8  # keypoints kept this far inside the BEV's valid region, px
+  ransac_iterations: 64  # 2-point rigid hypotheses per step
+  ransac_threshold_px: 1.5  # inlier distance for the rigid fit, BEV px
+  min_inliers: 15  # fewer inliers = failed step
+  min_inlier_ratio: 0.05  # lower inlier fraction of matches = failed step
+  min_spread_px: 10.0  # smaller RMS spread of inliers = degenerate, failed step
+  estimate_tilt: true  # fit each frame's camera pitch/roll vibration with the motion (needs the camera's extrinsics)
+  tilt_prior_deg: 0.5  # prior std of that tilt, deg
+  residual_floor_px: 0.3  # floor on the residual std used for the covariance, px
+  rel_sigma: 0.01  # extra std per metre moved (BEV scale / flat-ground error)
+  cov_scale: 1.0  # factor on the step standard deviations
+  max_translation: 1.5  # a step moving farther is failed (no jumps), m
+  min_motion: 0.0  # drop frames moving less than this (0 = off), m; the next step then measures from the last kept keyframe
+  min_rotation: 0.002  # with min_motion: also turning less than this, rad
+  keyframe_distance: 1.0  # a new keyframe once the vehicle is this far from the last one, m (0 = every frame is a keyframe: frame-to-frame VO)
+  keyframe_angle: 0.2  # ... or has turned this much from it, rad
+  keyframe_min_fraction: 0.5  # ... or fewer than this fraction of its keypoints are still inliers
+  max_bridge: 3  # failed frames bridged against the last good keyframe before the reference is reset to the current frame
+  wheel_fusion: false  # fuse the recording's odometry.csv (v, omega) by inverse covariance
+  wheel_sigma_v: 0.1  # wheel speed noise, m/s
+  wheel_sigma_omega: 0.05  # yaw-rate noise, rad/s
+  seed: 0  # RANSAC random seed
+# Particle-filter measurement front end: map views, HOG similarity, MCL with recovery.
 pf:
   n_particles: 200  # particles while tracking
-# Fusion back end.
+  n_init: 2000  # dense cloud at start and on recovery; the best are kept
+  converged_spread_m: 0.5  # cut the dense cloud to n_particles once its weighted xy spread is below, m
+  dense_max_updates: 60  # cut the dense cloud after this many updates anyway
+  view_shape: [64, 128]  # rows (forward), cols (lateral) of the views and observation for HOG
+  hog_cell: 8  # HOG cell size, view pixels
+  hog_block: 2  # HOG block size, cells
+  hog_bins: 9  # HOG unsigned orientation bins
+  similarity: hog-l2  # view-vs-mask distance
+  temperature: 0.02  # likelihood exp(-d / temperature), d in [0, 1]
+  blur_m: 0.05  # Gaussian blur of map and mask before comparing, m
+  chamfer_truncate_m: 0.5  # chamfer: distance at which a miss stops costing more, m
+  min_paint_fraction: 0.005  # skip the update when less than this fraction of seen BEV pixels is paint
+  motion_noise_scale: 1.5  # predict noise = this x the VO step's std
+  motion_noise_min: [0.03, 0.015, 0.005]  # per-step noise floor (forward m, left m, yaw rad)
+  failed_step_sigma: [0.15, 0.05, 0.03]  # per-step noise when the VO step failed (forward m, left m, yaw rad)
+  resample_fraction: 0.5  # resample when n_eff < this x particles
+  multimodal_separation_m: 1.0  # two clusters this far apart are two modes, m
+  multimodal_min_weight: 0.15  # weight each of two modes must hold
+  recovery: true  # inject particles along the routes when the match stays bad
+  recovery_ratio: 0.7  # an update is bad when its best score (1 - distance) is below this x the running mean of good updates' best scores
+  recovery_patience: 5  # consecutive bad updates before recovery
+  recovery_fraction: 0.8  # share of the recovery cloud spread over the track
+  recovery_sigma: [0.3, 0.1]  # recovery samples around the route: lateral m, yaw rad
+  recenter_fraction: 0.2  # share of particles redrawn from the back end's marginal
+# The paper's Kalman fusion back end (state x, y, v, yaw, yaw rate).
+kalman:
+  accel_sigma: 2.0  # process noise: forward acceleration std, m/s^2
+  yaw_accel_sigma: 2.0  # process noise: yaw acceleration std, rad/s^2
+  pose_sigma: [0.02, 0.02, 0.01]  # process noise on the pose per second (x m, y m, yaw rad)
+  init_speed_sigma: 3.0  # prior std of the speed, m/s
+  init_yaw_rate_sigma: 1.0  # prior std of the yaw rate, rad/s
+# Fusion back end: factor graph (iSAM2 online, Levenberg-Marquardt offline) or a baseline.
 backend:
   kind: isam2  # fusion back end
+  online_solver: fixed_lag  # online solver: gtsam IncrementalFixedLagSmoother, plain ISAM2 re-anchored every window, or plain ISAM2 over the whole run (unbounded)
+  window: 1.0  # smoothing window length, in window_unit
+  window_unit: s  # unit of window: seconds or keyframes
+  keyframes: every  # one graph key per processed frame, or a key when the motion since the last key exceeds keyframe_distance / keyframe_yaw / keyframe_max_dt
+  keyframe_distance: 0.3  # 'motion' policy: travel that makes a new key, m
+  keyframe_yaw: 0.05  # 'motion' policy: turn that makes a new key, rad
+  keyframe_max_dt: 0.2  # 'motion' policy: longest time between keys, s
+  robust_kernel: cauchy  # m-estimator on the particle-filter pose factors
+  robust_param: 4.0  # kernel width on the whitened (Mahalanobis) error, sigmas
+  measurement_cov_scale: 4.0  # variance inflation of particle-filter pose factors, against double counting the odometry and earlier masks already inside the particle cloud (not applied to factors decorrelated with the cloud before the update)
+  decorrelate_max_sigma_ratio: 10.0  # decorrelated pose factors (prior cloud given): largest sigma, as a multiple of the posterior's, in directions the mask did not inform
+  measurement_floor_xy: 0.02  # smallest sigma of a pose factor, x and y, m
+  measurement_floor_yaw: 0.005  # smallest sigma of a pose factor, yaw, rad
+  odometry_floor_xy: 0.002  # smallest sigma of one odometry step, x and y, m
+  odometry_floor_yaw: 0.001  # smallest sigma of one odometry step, yaw, rad
+  odometry_fallback_xy: 0.1  # sigma of a failed odometry step (constant-velocity guess), x and y, m
+  odometry_fallback_yaw: 0.05  # sigma of a failed odometry step, yaw, rad
+  gate_chi2: 16.27  # Mahalanobis gate on pose factors against the prediction (chi2, 3 dof; 16.27 = 99.9 %); null = no gate
+  gate_reset_after: 30  # after this many gated pose factors in a row that agree with each other, accept them without the robust kernel until one passes the gate (the graph is lost)
+  relinearize_threshold: 0.01  # iSAM2 relinearisation threshold (tangent units)
+  relinearize_skip: 1  # iSAM2: check relinearisation every this many updates
+  batch_max_iterations: 100  # offline Levenberg-Marquardt iteration limit
+# Map building from recorded laps: probabilistic lane grid, keyframe submaps, loop closure, pose graph.
+mapping:
+  resolution: 0.02  # built map metres per pixel
+  frame_step: 2  # use every this many frames (masks and graph nodes)
+  margin_m: 2.0  # extra map border around everything seen, m
+  valid_erode_px: 4  # shrink the BEV's valid region before it counts as observed, px
+  min_observations: 3.0  # a map pixel seen fewer times stays unknown (0)
+  paint_threshold: 0.4  # lanes.png = 255 where P(paint) >= this
+  odometry_sigma_xy_per_m: 0.02  # pose-graph odometry std per metre travelled, m/m
+  odometry_sigma_yaw_per_m: 0.004  # pose-graph odometry yaw std per metre, rad/m
+  odometry_sigma_floor: [0.005, 0.002]  # pose-graph odometry std floor per node step (m, rad)
+  keyframe_spacing_m: 4.0  # a keyframe submap every this many metres travelled
+  submap_length_m: 24.0  # path length whose masks make one submap, m
+  submap_resolution: 0.05  # submap raster for matching, m/px
+  descriptor_bins: 24  # rings of the rotation-invariant submap descriptor
+  descriptor_max_distance: 0.35  # candidates need a descriptor distance below this
+  min_separation_m: 40.0  # same-recording candidates this far apart along the path, m
+  gate_radius_m: 15.0  # spatial gate on the drifting poses, m
+  gate_yaw_deg: 40.0  # heading gate on the drifting poses, deg
+  max_candidates_per_keyframe: 1  # best candidates kept per keyframe
+  search_yaw_deg: 12.0  # coarse search half range around the odometry heading, deg
+  search_yaw_step_deg: 1.0  # coarse search heading step, deg
+  coarse_resolution: 0.1  # coarse search raster, m/px
+  peak_exclusion_m: 1.5  # rival peaks of the coarse search lie this far from the best, m
+  icp_method: point-to-plane  # registration that verifies a candidate
+  icp_max_distance: 0.25  # final ICP correspondence distance, m
+  min_fitness: 0.6  # accept: fraction of points with a correspondence
+  max_rmse: 0.06  # accept: inlier RMSE, m
+  min_peak_ratio: 1.15  # accept: best coarse score over the best far-off one (a unique match, not a slide along a straight)
+  max_correction_m: 6.0  # accept: correction of the odometry relative pose at most, m
+  max_correction_fraction: 0.05  # ... plus this fraction of the path between
+  closure_sigma: [0.05, 0.01]  # closure factor std (m, rad)
+  robust_kernel: cauchy  # m-estimator on closure factors
+  robust_param: 2.0  # kernel width on the whitened closure error, sigmas
+  start_sigma: [0.01, 0.01, 0.005]  # start prior std where the recording gives none / anchor none (m, m, rad)
 # Results folders and logging.
 output:
   results_dir: results  # parent folder of timestamped results folders

@@ -7,7 +7,7 @@ an error, never ignored. Defaults live here, documented where they are declared.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, Optional
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
@@ -29,28 +29,209 @@ class BevConfig(Section):
 
 
 class LaneConfig(Section):
-    """Lane-paint mask: blur + HSV thresholds on the BEV."""
+    """Lane-paint mask: ROI, Gaussian blur, HSV thresholds (exposure-adaptive), morphological clean-up."""
 
     preset: Literal["white", "duckietown", "gray", "custom"] = Field(
-        "white", description="threshold preset: white paint on asphalt, Duckietown tape, brightness only, or custom")
+        "white", description="threshold preset: white paint on asphalt, Duckietown white/yellow/red tape, "
+        "brightness only (grayscale cameras), or custom (hsv_ranges)")
+    hsv_ranges: Optional[dict[str, list[list[int]]]] = Field(
+        None, description="per colour name a list of [h_lo, h_hi, s_lo, s_hi, v_lo, v_hi] (OpenCV HSV: h 0-179, "
+        "s and v 0-255), inclusive; replaces the preset's table; required for preset custom")
+    colours: Optional[list[str]] = Field(None, description="colours that make the mask (default: all of the table)")
+    blur_sigma_px: float = Field(1.0, ge=0, description="Gaussian blur before thresholding, BEV px (0 = off)")
+    adaptive: bool = Field(True, description="scale the v thresholds by the frame's road brightness (exposure)")
+    reference_road_v: Optional[float] = Field(
+        None, gt=0, description="road brightness (v, 0-255) the v thresholds are tuned for (default: the preset's)")
+    adaptive_percentile: float = Field(50.0, gt=0, lt=100, description="percentile of v over the ROI taken as "
+                                       "the road brightness (paint must cover less than the rest)")
+    adaptive_gain: tuple[float, float] = Field((0.4, 1.6), description="clamp of the threshold scale factor")
+    adaptive_noise_k: float = Field(4.0, ge=0, description="keep the v threshold this many road-noise standard "
+                                    "deviations (from the inter-quartile range) above the road (0 = off)")
+    roi: tuple[float, float, float, float] = Field(
+        (0.0, 1.0, 0.0, 1.0), description="BEV region used, fractions of the raster: top, bottom, left, right")
+    valid_erode_px: int = Field(2, ge=0, description="shrink the camera's valid BEV region by this, px")
+    open_px: int = Field(0, ge=0, description="morphological opening kernel (removes specks), px (0 = off)")
+    close_px: int = Field(0, ge=0, description="morphological closing kernel (fills gaps), px (0 = off)")
 
 
 class OdometryConfig(Section):
-    """Visual odometry between consecutive BEV frames."""
+    """Visual odometry between consecutive BEV frames: features, robust rigid fit, step covariance."""
 
-    frontend: str = Field("orb", description="feature front end")
+    frontend: Literal["orb", "gftt", "fast", "lk"] = Field(
+        "lk", description="feature front end: orb (ORB + BF Hamming), gftt / fast (corners + ORB descriptors + "
+        "BF Hamming), lk (GFTT corners tracked by pyramidal Lucas-Kanade); star needs opencv-contrib (absent)")
+    blur_sigma: float = Field(1.0, ge=0, description="Gaussian blur before detection (common scale), BEV px")
+    max_features: int = Field(300, gt=0, description="keypoints per frame at most")
+    fast_threshold: int = Field(12, gt=0, description="FAST threshold (orb and fast front ends), grey levels")
+    gftt_quality: float = Field(0.005, gt=0, description="GFTT quality level relative to the best corner")
+    min_distance_px: float = Field(7.0, gt=0, description="GFTT minimum distance between corners, BEV px")
+    patch_size: int = Field(21, ge=7, description="ORB descriptor patch size, BEV px")
+    orb_levels: int = Field(3, ge=1, description="ORB pyramid levels (the BEV is metric: scale hardly changes)")
+    match: Literal["crosscheck", "ratio"] = Field("crosscheck", description="BF matching: cross-check or ratio test")
+    ratio: float = Field(0.8, gt=0, le=1, description="Lowe ratio for match=ratio")
+    lk_window: int = Field(11, ge=5, description="Lucas-Kanade window, BEV px")
+    lk_levels: int = Field(2, ge=0, description="Lucas-Kanade pyramid levels above the base")
+    valid_erode_px: int = Field(8, ge=0, description="keypoints kept this far inside the BEV's valid region, px")
+    ransac_iterations: int = Field(64, gt=0, description="2-point rigid hypotheses per step")
+    ransac_threshold_px: float = Field(1.5, gt=0, description="inlier distance for the rigid fit, BEV px")
+    min_inliers: int = Field(15, ge=3, description="fewer inliers = failed step")
+    min_inlier_ratio: float = Field(0.05, ge=0, le=1, description="lower inlier fraction of matches = failed step")
+    min_spread_px: float = Field(10.0, ge=0, description="smaller RMS spread of inliers = degenerate, failed step")
+    estimate_tilt: bool = Field(True, description="fit each frame's camera pitch/roll vibration with the motion "
+                                "(needs the camera's extrinsics)")
+    tilt_prior_deg: float = Field(0.5, gt=0, description="prior std of that tilt, deg")
+    residual_floor_px: float = Field(0.3, ge=0, description="floor on the residual std used for the covariance, px")
+    rel_sigma: float = Field(0.01, ge=0, description="extra std per metre moved (BEV scale / flat-ground error)")
+    cov_scale: float = Field(1.0, gt=0, description="factor on the step standard deviations")
+    max_translation: float = Field(1.5, gt=0, description="a step moving farther is failed (no jumps), m")
+    min_motion: float = Field(0.0, ge=0, description="drop frames moving less than this (0 = off), m; the next "
+                              "step then measures from the last kept keyframe")
+    min_rotation: float = Field(0.002, ge=0, description="with min_motion: also turning less than this, rad")
+    keyframe_distance: float = Field(1.0, ge=0, description="a new keyframe once the vehicle is this far from the "
+                                     "last one, m (0 = every frame is a keyframe: frame-to-frame VO)")
+    keyframe_angle: float = Field(0.2, ge=0, description="... or has turned this much from it, rad")
+    keyframe_min_fraction: float = Field(0.5, ge=0, le=1, description="... or fewer than this fraction of its "
+                                         "keypoints are still inliers")
+    max_bridge: int = Field(3, ge=0, description="failed frames bridged against the last good keyframe before "
+                            "the reference is reset to the current frame")
+    wheel_fusion: bool = Field(False, description="fuse the recording's odometry.csv (v, omega) by inverse covariance")
+    wheel_sigma_v: float = Field(0.1, gt=0, description="wheel speed noise, m/s")
+    wheel_sigma_omega: float = Field(0.05, gt=0, description="yaw-rate noise, rad/s")
+    seed: int = Field(0, description="RANSAC random seed")
 
 
 class ParticleConfig(Section):
-    """Particle-filter measurement front end."""
+    """Particle-filter measurement front end: map views, HOG similarity, MCL with recovery."""
 
     n_particles: int = Field(200, gt=0, description="particles while tracking")
+    n_init: int = Field(2000, gt=0, description="dense cloud at start and on recovery; the best are kept")
+    converged_spread_m: float = Field(
+        0.5, gt=0, description="cut the dense cloud to n_particles once its weighted xy spread is below, m")
+    dense_max_updates: int = Field(60, ge=1, description="cut the dense cloud after this many updates anyway")
+    view_shape: tuple[int, int] = Field(
+        (64, 128), description="rows (forward), cols (lateral) of the views and observation for HOG")
+    hog_cell: int = Field(8, ge=2, description="HOG cell size, view pixels")
+    hog_block: int = Field(2, ge=1, description="HOG block size, cells")
+    hog_bins: int = Field(9, ge=2, description="HOG unsigned orientation bins")
+    similarity: Literal["hog-l2", "hog-chi2", "chamfer"] = Field("hog-l2", description="view-vs-mask distance")
+    temperature: float = Field(0.02, gt=0, description="likelihood exp(-d / temperature), d in [0, 1]")
+    blur_m: float = Field(0.05, ge=0, description="Gaussian blur of map and mask before comparing, m")
+    chamfer_truncate_m: float = Field(0.5, gt=0, description="chamfer: distance at which a miss stops costing more, m")
+    min_paint_fraction: float = Field(
+        0.005, ge=0, description="skip the update when less than this fraction of seen BEV pixels is paint")
+    motion_noise_scale: float = Field(1.5, ge=0, description="predict noise = this x the VO step's std")
+    motion_noise_min: tuple[float, float, float] = Field(
+        (0.03, 0.015, 0.005), description="per-step noise floor (forward m, left m, yaw rad)")
+    failed_step_sigma: tuple[float, float, float] = Field(
+        (0.15, 0.05, 0.03), description="per-step noise when the VO step failed (forward m, left m, yaw rad)")
+    resample_fraction: float = Field(0.5, gt=0, le=1, description="resample when n_eff < this x particles")
+    multimodal_separation_m: float = Field(1.0, gt=0, description="two clusters this far apart are two modes, m")
+    multimodal_min_weight: float = Field(0.15, gt=0, lt=0.5, description="weight each of two modes must hold")
+    recovery: bool = Field(True, description="inject particles along the routes when the match stays bad")
+    recovery_ratio: float = Field(
+        0.7, gt=0, lt=1, description="an update is bad when its best score (1 - distance) is below this x the "
+        "running mean of good updates' best scores")
+    recovery_patience: int = Field(5, ge=1, description="consecutive bad updates before recovery")
+    recovery_fraction: float = Field(0.8, gt=0, le=1, description="share of the recovery cloud spread over the track")
+    recovery_sigma: tuple[float, float] = Field(
+        (0.3, 0.1), description="recovery samples around the route: lateral m, yaw rad")
+    recenter_fraction: float = Field(0.2, ge=0, le=1, description="share of particles redrawn from the back end's marginal")
+
+
+class KalmanConfig(Section):
+    """The paper's Kalman fusion back end (state x, y, v, yaw, yaw rate)."""
+
+    accel_sigma: float = Field(2.0, gt=0, description="process noise: forward acceleration std, m/s^2")
+    yaw_accel_sigma: float = Field(2.0, gt=0, description="process noise: yaw acceleration std, rad/s^2")
+    pose_sigma: tuple[float, float, float] = Field(
+        (0.02, 0.02, 0.01), description="process noise on the pose per second (x m, y m, yaw rad)")
+    init_speed_sigma: float = Field(3.0, gt=0, description="prior std of the speed, m/s")
+    init_yaw_rate_sigma: float = Field(1.0, gt=0, description="prior std of the yaw rate, rad/s")
 
 
 class BackendConfig(Section):
-    """Fusion back end."""
+    """Fusion back end: factor graph (iSAM2 online, Levenberg-Marquardt offline) or a baseline."""
 
     kind: Literal["isam2", "kalman", "odometry"] = Field("isam2", description="fusion back end")
+    online_solver: Literal["fixed_lag", "isam2_window", "isam2_full"] = Field(
+        "fixed_lag", description="online solver: gtsam IncrementalFixedLagSmoother, plain ISAM2 re-anchored "
+                                 "every window, or plain ISAM2 over the whole run (unbounded)")
+    window: float = Field(1.0, gt=0, description="smoothing window length, in window_unit")
+    window_unit: Literal["s", "keys"] = Field("s", description="unit of window: seconds or keyframes")
+    keyframes: Literal["every", "motion"] = Field(
+        "every", description="one graph key per processed frame, or a key when the motion since the last key "
+                             "exceeds keyframe_distance / keyframe_yaw / keyframe_max_dt")
+    keyframe_distance: float = Field(0.3, gt=0, description="'motion' policy: travel that makes a new key, m")
+    keyframe_yaw: float = Field(0.05, gt=0, description="'motion' policy: turn that makes a new key, rad")
+    keyframe_max_dt: float = Field(0.2, gt=0, description="'motion' policy: longest time between keys, s")
+    robust_kernel: Literal["cauchy", "huber", "none"] = Field(
+        "cauchy", description="m-estimator on the particle-filter pose factors")
+    robust_param: float = Field(4.0, gt=0, description="kernel width on the whitened (Mahalanobis) error, sigmas")
+    measurement_cov_scale: float = Field(
+        4.0, ge=1, description="variance inflation of particle-filter pose factors, against double counting "
+                               "the odometry and earlier masks already inside the particle cloud (not applied "
+                               "to factors decorrelated with the cloud before the update)")
+    decorrelate_max_sigma_ratio: float = Field(
+        10.0, gt=1, description="decorrelated pose factors (prior cloud given): largest sigma, as a multiple of "
+                                "the posterior's, in directions the mask did not inform")
+    measurement_floor_xy: float = Field(0.02, gt=0, description="smallest sigma of a pose factor, x and y, m")
+    measurement_floor_yaw: float = Field(0.005, gt=0, description="smallest sigma of a pose factor, yaw, rad")
+    odometry_floor_xy: float = Field(0.002, gt=0, description="smallest sigma of one odometry step, x and y, m")
+    odometry_floor_yaw: float = Field(0.001, gt=0, description="smallest sigma of one odometry step, yaw, rad")
+    odometry_fallback_xy: float = Field(
+        0.1, gt=0, description="sigma of a failed odometry step (constant-velocity guess), x and y, m")
+    odometry_fallback_yaw: float = Field(0.05, gt=0, description="sigma of a failed odometry step, yaw, rad")
+    gate_chi2: float | None = Field(
+        16.27, gt=0, description="Mahalanobis gate on pose factors against the prediction (chi2, 3 dof; "
+                                 "16.27 = 99.9 %); null = no gate")
+    gate_reset_after: int = Field(
+        30, ge=1, description="after this many gated pose factors in a row that agree with each other, accept "
+                              "them without the robust kernel until one passes the gate (the graph is lost)")
+    relinearize_threshold: float = Field(0.01, gt=0, description="iSAM2 relinearisation threshold (tangent units)")
+    relinearize_skip: int = Field(1, ge=1, description="iSAM2: check relinearisation every this many updates")
+    batch_max_iterations: int = Field(100, ge=1, description="offline Levenberg-Marquardt iteration limit")
+
+
+class MappingConfig(Section):
+    """Map building from recorded laps: probabilistic lane grid, keyframe submaps, loop closure, pose graph."""
+
+    resolution: float = Field(0.02, gt=0, description="built map metres per pixel")
+    frame_step: int = Field(2, ge=1, description="use every this many frames (masks and graph nodes)")
+    margin_m: float = Field(2.0, ge=0, description="extra map border around everything seen, m")
+    valid_erode_px: int = Field(4, ge=0, description="shrink the BEV's valid region before it counts as observed, px")
+    min_observations: float = Field(3.0, gt=0, description="a map pixel seen fewer times stays unknown (0)")
+    paint_threshold: float = Field(0.4, gt=0, lt=1, description="lanes.png = 255 where P(paint) >= this")
+    odometry_sigma_xy_per_m: float = Field(0.02, gt=0, description="pose-graph odometry std per metre travelled, m/m")
+    odometry_sigma_yaw_per_m: float = Field(0.004, gt=0, description="pose-graph odometry yaw std per metre, rad/m")
+    odometry_sigma_floor: tuple[float, float] = Field(
+        (0.005, 0.002), description="pose-graph odometry std floor per node step (m, rad)")
+    keyframe_spacing_m: float = Field(4.0, gt=0, description="a keyframe submap every this many metres travelled")
+    submap_length_m: float = Field(24.0, gt=0, description="path length whose masks make one submap, m")
+    submap_resolution: float = Field(0.05, gt=0, description="submap raster for matching, m/px")
+    descriptor_bins: int = Field(24, ge=4, description="rings of the rotation-invariant submap descriptor")
+    descriptor_max_distance: float = Field(0.35, gt=0, description="candidates need a descriptor distance below this")
+    min_separation_m: float = Field(40.0, gt=0, description="same-recording candidates this far apart along the path, m")
+    gate_radius_m: float = Field(15.0, gt=0, description="spatial gate on the drifting poses, m")
+    gate_yaw_deg: float = Field(40.0, gt=0, description="heading gate on the drifting poses, deg")
+    max_candidates_per_keyframe: int = Field(1, ge=1, description="best candidates kept per keyframe")
+    search_yaw_deg: float = Field(12.0, ge=0, description="coarse search half range around the odometry heading, deg")
+    search_yaw_step_deg: float = Field(1.0, gt=0, description="coarse search heading step, deg")
+    coarse_resolution: float = Field(0.1, gt=0, description="coarse search raster, m/px")
+    peak_exclusion_m: float = Field(1.5, gt=0, description="rival peaks of the coarse search lie this far from the best, m")
+    icp_method: Literal["point-to-point", "point-to-plane", "kiss-icp"] = Field(
+        "point-to-plane", description="registration that verifies a candidate")
+    icp_max_distance: float = Field(0.25, gt=0, description="final ICP correspondence distance, m")
+    min_fitness: float = Field(0.6, gt=0, le=1, description="accept: fraction of points with a correspondence")
+    max_rmse: float = Field(0.06, gt=0, description="accept: inlier RMSE, m")
+    min_peak_ratio: float = Field(1.15, ge=1, description="accept: best coarse score over the best far-off one "
+                                  "(a unique match, not a slide along a straight)")
+    max_correction_m: float = Field(6.0, gt=0, description="accept: correction of the odometry relative pose at most, m")
+    max_correction_fraction: float = Field(0.05, ge=0, description="... plus this fraction of the path between")
+    closure_sigma: tuple[float, float] = Field((0.05, 0.01), description="closure factor std (m, rad)")
+    robust_kernel: Literal["cauchy", "huber"] = Field("cauchy", description="m-estimator on closure factors")
+    robust_param: float = Field(2.0, gt=0, description="kernel width on the whitened closure error, sigmas")
+    start_sigma: tuple[float, float, float] = Field(
+        (0.01, 0.01, 0.005), description="start prior std where the recording gives none / anchor none (m, m, rad)")
 
 
 class OutputConfig(Section):
@@ -64,7 +245,9 @@ class PipelineConfig(Section):
     lanes: LaneConfig = LaneConfig()
     odometry: OdometryConfig = OdometryConfig()
     pf: ParticleConfig = ParticleConfig()
+    kalman: KalmanConfig = KalmanConfig()
     backend: BackendConfig = BackendConfig()
+    mapping: MappingConfig = MappingConfig()
     output: OutputConfig = OutputConfig()
 
 
