@@ -1,0 +1,363 @@
+"""Visual odometry on the bird's-eye view, with a covariance per step.
+
+Per frame: Gaussian blur (common scale), keypoints inside the eroded valid region, matches or LK tracks
+against the current keyframe (front ends in :mod:`fgloc.vo.frontends`), a robust rigid planar fit in
+metric BEV coordinates (:mod:`fgloc.vo.rigid`; given the camera, with the frame's pitch / roll vibration
+fitted too) converted exactly to the vehicle's pose in the keyframe, and the step from the previous
+frame as the difference of two such poses. Measuring against a keyframe
+that is kept for up to ``keyframe_distance`` metres stops the per-frame BEV distortion (camera
+vibration) from accumulating as a random walk. A step with too few inliers, a degenerate fit or an
+implausible jump is reported as failed (``ok=False``, no guess); the next frame is then measured from the
+last good frame for up to ``max_bridge`` frames, after which the chain restarts at the current frame.
+Optionally near-still frames are dropped (``status="still"``), the gap bridged by the next step.
+:func:`fuse_wheel_odometry` combines a step with integrated wheel odometry, :func:`dead_reckon` chains
+the steps of a whole recording from its start pose.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .bev import BevGrid, BevWarper
+from .geometry import between, compose, inverse, transform_points, wrap_angle
+from .vo.frontends import Features, LKFrontend, make_frontend
+from .vo.rigid import fit_rigid, vehicle_motion
+from .vo.wheel import compose_with_cov, fuse_wheel_odometry, integrate_wheel
+
+__all__ = [
+    "OdometryStep",
+    "VisualOdometry",
+    "compose_with_cov",
+    "dead_reckon",
+    "drift",
+    "fuse_wheel_odometry",
+    "integrate_wheel",
+]
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class OdometryStep:
+    """Motion of the vehicle frame from the reference frame (at ``t - dt``: the previous frame, or the
+    last good one when frames in between failed or were dropped) to the frame at ``t``, expressed in the
+    reference vehicle frame (x forward, y left, yaw): ``pose_t = compose(pose_{t-dt}, delta)``."""
+
+    t: float
+    dt: float
+    delta: np.ndarray        # (3,) m, m, rad; zeros when not ok
+    cov: np.ndarray | None   # (3, 3) covariance of delta; None when not ok
+    n_inliers: int
+    ok: bool
+    status: str = "ok"       # ok | few_matches | few_inliers | degenerate | too_fast | still
+    n_matches: int = 0
+    rms_px: float = float("nan")  # RMS inlier residual against the keyframe, BEV px
+    keyframe: bool = False   # this frame became the new keyframe
+
+
+@dataclass
+class _Keyframe:
+    img: np.ndarray
+    mask: np.ndarray
+    feats: Features
+    t: float
+
+
+@dataclass
+class _Last:
+    """The last good frame: its image and time, and its pose (and covariance) in the keyframe."""
+
+    img: np.ndarray
+    t: float
+    pose: np.ndarray
+    cov: np.ndarray
+
+
+class VisualOdometry:
+    """Keyframe-based VO on BEV images of one :class:`BevGrid` (``cfg``: :class:`OdometryConfig`)."""
+
+    def __init__(self, cfg, grid: BevGrid, camera=None):
+        """``camera`` (optional :class:`CameraModel` with extrinsics): with ``cfg.estimate_tilt`` each
+        step also fits the current frame's camera pitch and roll relative to the keyframe (vibration)."""
+        self.cfg = cfg
+        self.grid = grid
+        self.frontend = make_frontend(cfg)
+        self.tilt = tilt_basis(camera) if cfg.estimate_tilt and camera is not None else None
+        self.lk = isinstance(self.frontend, LKFrontend)
+        self.rng = np.random.default_rng(cfg.seed)
+        self._mask_cache: tuple | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the keyframe: the next frame starts a new chain (``step`` returns None)."""
+        self._kf: _Keyframe | None = None
+        self._last: _Last | None = None
+        self._tracks: np.ndarray | None = None  # LK: positions in the last good frame of the keyframe points
+        self._alive: np.ndarray | None = None   # LK: which keyframe points are still tracked
+        self._fails = 0
+        self._rate: np.ndarray | None = None    # last good motion per second (LK prediction)
+
+    @property
+    def keyframe_points(self) -> np.ndarray:
+        """(N, 2) BEV pixels (col, row) of the current keyframe's keypoints (for plots and checks)."""
+        return np.zeros((0, 2), np.float32) if self._kf is None else self._kf.feats.pts
+
+    def step(self, bev_gray: np.ndarray, t: float, valid: np.ndarray | None = None,
+             avoid: np.ndarray | None = None) -> OdometryStep | None:
+        """One BEV frame (uint8 grayscale, or BGR) at time ``t`` s; None for the first frame.
+
+        ``valid``: (H, W) bool of BEV pixels the camera sees (``BevWarper.valid``); ``avoid``: optional
+        (H, W) mask of pixels to keep keypoints away from (e.g. dilated lane paint).
+        """
+        if bev_gray.shape[:2] != self.grid.shape:
+            raise ValueError(f"BEV image is {bev_gray.shape[:2]}, the grid is {self.grid.shape}")
+        gray = cv2.cvtColor(bev_gray, cv2.COLOR_BGR2GRAY) if bev_gray.ndim == 3 else bev_gray
+        s = self.cfg.blur_sigma
+        img = cv2.GaussianBlur(gray, (0, 0), s) if s > 0 else gray
+        mask = self._mask(valid, avoid)
+        t = float(t)
+        if self._kf is None:
+            self._new_keyframe(img, mask, t)
+            return None
+        last = self._last
+        dt = t - last.t
+        # correspondences keyframe point (px) <-> current position (px)
+        cur = None
+        if self.lk:
+            idx = np.flatnonzero(self._alive)
+            q, ok = self.frontend.track(last.img, img, self._tracks[idx], mask, self._predict(idx, img, mask, dt))
+            idx, q_px = idx[ok], q[ok]
+            p_px = self._kf.feats.pts[idx]
+        else:
+            cur = self.frontend.detect(img, mask)
+            ia, ib = self.frontend.match(self._kf.feats, cur)
+            p_px, q_px = self._kf.feats.pts[ia], cur.pts[ib]
+        step, pose, cov, inl = self._measure(p_px, q_px, t, dt)
+        if step.ok:
+            self._last = _Last(img, t, pose, cov)
+            self._fails = 0
+            self._rate = step.delta / max(dt, 1e-6)
+            if self.lk:
+                self._alive[:] = False
+                self._alive[idx[inl]] = True
+                self._tracks[idx] = q_px
+            if self._keyframe_due(pose, int(inl.sum())):
+                self._new_keyframe(img, mask, t, cur)
+                step.keyframe = True
+        elif step.status != "still":
+            self._fails += 1
+            if self._fails > self.cfg.max_bridge:  # the last good frame is out of reach: restart here
+                log.debug("VO chain restarted at t=%.3f after %d failed steps", t, self._fails)
+                self._new_keyframe(img, mask, t, cur)
+                self._rate = None
+        return step
+
+    def _new_keyframe(self, img, mask, t: float, feats: Features | None = None) -> None:
+        feats = self.frontend.detect(img, mask) if feats is None else feats
+        self._kf = _Keyframe(img, mask, feats, t)
+        self._last = _Last(img, t, np.zeros(3), np.zeros((3, 3)))
+        self._fails = 0
+        if self.lk:
+            self._tracks = feats.pts.copy()
+            self._alive = np.ones(len(feats.pts), bool)
+
+    def _keyframe_due(self, pose: np.ndarray, n_inliers: int) -> bool:
+        c = self.cfg
+        return (np.hypot(pose[0], pose[1]) >= c.keyframe_distance or abs(pose[2]) >= c.keyframe_angle
+                or n_inliers < c.keyframe_min_fraction * len(self._kf.feats.pts) or n_inliers < 2 * c.min_inliers)
+
+    def _mask(self, valid, avoid) -> np.ndarray:
+        """uint8 detection/tracking mask: the valid region eroded (cached per ``valid`` array), minus ``avoid``."""
+        if self._mask_cache is None or self._mask_cache[0] is not valid:
+            m = np.full(self.grid.shape, 255, np.uint8) if valid is None else (np.asarray(valid) > 0).astype(np.uint8) * 255
+            e = self.cfg.valid_erode_px
+            if e > 0:  # the image border counts as an edge of the valid region too
+                m[:e, :] = m[-e:, :] = 0
+                m[:, :e] = m[:, -e:] = 0
+                m = cv2.erode(m, cv2.getStructuringElement(cv2.MORPH_RECT, (2 * e + 1, 2 * e + 1)))
+            self._mask_cache = (valid, m)
+        m = self._mask_cache[1]
+        if avoid is not None:
+            m = m.copy()
+            m[np.asarray(avoid) > 0] = 0
+        return m
+
+    def _predict(self, idx: np.ndarray, img: np.ndarray, mask: np.ndarray, dt: float) -> np.ndarray | None:
+        """Where the tracked points of the last good frame should appear now (the LK start), BEV px:
+        constant velocity after a good step, else the global shift found by phase correlation."""
+        pts = self._tracks[idx]
+        if len(pts) == 0:
+            return None
+        if self._rate is not None:
+            p = self.grid.pixel_to_vehicle(pts)
+            return self.grid.vehicle_to_pixel(transform_points(inverse(self._rate * dt), p))
+        last = self._last
+        both = (self._kf.mask > 0) & (mask > 0)
+        if both.sum() < 100:
+            return None
+        a, b = last.img.astype(np.float32), img.astype(np.float32)
+        a = np.where(both, a - a[both].mean(), 0.0).astype(np.float32)  # the static valid-region border
+        b = np.where(both, b - b[both].mean(), 0.0).astype(np.float32)  # must not pull the shift to zero
+        (dx, dy), response = cv2.phaseCorrelate(a, b)
+        if response < 0.1:  # no clear peak (e.g. a sharp turn): let the LK pyramid search from zero
+            return None
+        return pts + np.array([dx, dy], np.float32)
+
+    def _measure(self, p_px, q_px, t: float, dt: float):
+        """Step, pose in the keyframe, its covariance and the inlier mask (or a failed step)."""
+        c, res = self.cfg, self.grid.resolution
+        n = len(p_px)
+
+        def failed(status, n_inl=0, rms=float("nan")):
+            return OdometryStep(t, dt, np.zeros(3), None, n_inl, False, status, n, rms), None, None, None
+
+        if n < c.min_inliers:
+            return failed("few_matches")
+        P, Q = self.grid.pixel_to_vehicle(p_px), self.grid.pixel_to_vehicle(q_px)
+        fit = fit_rigid(P, Q, c.ransac_threshold_px * res, c.ransac_iterations, self.rng,
+                        sigma_floor=c.residual_floor_px * res, tilt=self.tilt,
+                        tilt_prior=np.radians(c.tilt_prior_deg))
+        if fit is None:
+            return failed("degenerate")
+        m, rms = int(fit.inliers.sum()), fit.rms / res
+        if m < c.min_inliers or m < c.min_inlier_ratio * n:
+            return failed("few_inliers", m, rms)
+        if fit.spread < c.min_spread_px * res:
+            return failed("degenerate", m, rms)
+        pose, cov = vehicle_motion(fit)  # the current frame in the keyframe
+        pose[2] = wrap_angle(pose[2])
+        cov = cov * c.cov_scale ** 2
+        last = self._last
+        delta = between(last.pose, pose)
+        dist = float(np.hypot(delta[0], delta[1]))
+        if dist > c.max_translation:
+            return failed("too_fast", m, rms)
+        if c.min_motion > 0 and dist < c.min_motion and abs(delta[2]) < c.min_rotation:
+            return failed("still", m, rms)
+        # delta = last^-1 * pose: first order in both, their errors taken as independent (per-frame BEV
+        # distortion dominates), plus the per-metre floor
+        ca, sa = np.cos(last.pose[2]), np.sin(last.pose[2])
+        RT = np.array([[ca, sa], [-sa, ca]])
+        d = pose[:2] - last.pose[:2]
+        A = np.zeros((3, 3))
+        A[:2, :2] = -RT
+        A[:2, 2] = np.array([[-sa, ca], [-ca, -sa]]) @ d
+        A[2, 2] = -1.0
+        B = np.eye(3)
+        B[:2, :2] = RT
+        dcov = A @ last.cov @ A.T + B @ cov @ B.T + np.diag([(c.rel_sigma_long * dist) ** 2,
+                                                           (c.rel_sigma_lat * dist) ** 2, 0.0])
+        return OdometryStep(t, dt, delta, dcov, m, True, "ok", n, rms), pose, cov, fit.inliers
+
+
+def tilt_basis(camera, eps: float = 1e-4):
+    """For a camera with extrinsics: ``q (N, 2) -> D (N, 2, 2)``, how far the true ground point behind a
+    nominal BEV point ``q`` (vehicle metres) moves per radian of extra camera pitch and roll. None for a
+    camera given only by a ground homography (no mounting angles to perturb)."""
+    from .camera import image_from_ground
+
+    if camera is None or camera.extrinsics is None or camera.ground_homography is not None:
+        return None
+    ext = camera.extrinsics
+    H = image_from_ground(camera)
+    G = [np.linalg.inv(image_from_ground(camera.with_extrinsics(**{k: getattr(ext, k) + eps}))) @ H
+         for k in ("pitch", "roll")]  # nominal ground -> pixel -> ground seen by the tilted camera
+
+    def basis(q: np.ndarray) -> np.ndarray:
+        h = np.column_stack([q, np.ones(len(q))])
+        out = np.empty((len(q), 2, len(G)))
+        for k, g in enumerate(G):
+            w = h @ g.T
+            out[:, :, k] = (w[:, :2] / w[:, 2:3] - q) / eps
+        return out
+
+    return basis
+
+
+def dead_reckon(recording, cfg, max_frames: int | None = None, progress: bool = True):
+    """Chain VO steps over a recording from its start pose (``cfg``: :class:`PipelineConfig`).
+
+    Returns ``(Trajectory with covariances, summary dict)``. Frames without a usable step carry the
+    last motion forward (constant velocity) with twice its standard deviation; the next good step is
+    composed onto its own reference frame's pose. With ``odometry.wheel_fusion`` and an odometry.csv,
+    wheel motion is fused into each step, and used alone where VO failed.
+    """
+    from tqdm import tqdm
+
+    from .formats.trajectory import Trajectory
+
+    oc = cfg.odometry
+    grid = BevGrid.from_config(cfg.bev)
+    warper = BevWarper(recording.camera, grid)
+    vo = VisualOdometry(oc, grid, recording.camera)
+    wheel = recording.odometry if oc.wheel_fusion else None
+    if oc.wheel_fusion and wheel is None:
+        log.warning("odometry.wheel_fusion is set but %s has no odometry.csv: VO only", recording.root)
+    pose = np.zeros(3) if recording.start_pose is None else np.asarray(recording.start_pose, float)
+    cov = np.zeros((3, 3)) if recording.start_sigma is None else np.diag(np.asarray(recording.start_sigma) ** 2)
+    ts, poses, covs = [], [], []
+    status: dict[str, int] = {}
+    inliers, vo_wall, vo_cpu, last = [], 0.0, 0.0, None  # last = (rate, rate cov per s^2) of the last motion
+    n = len(recording) if max_frames is None else min(max_frames, len(recording))
+    for frame in tqdm(recording.frames(stop=n), total=n, desc="odometry", unit="frame", disable=not progress):
+        img = frame.image if frame.image.ndim == 2 else cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY)
+        bev = warper.warp(img)
+        t0, c0 = time.perf_counter(), time.process_time()
+        step = vo.step(bev, frame.t, warper.valid)
+        vo_wall += time.perf_counter() - t0
+        vo_cpu += time.process_time() - c0
+        if step is not None:
+            status[step.status] = status.get(step.status, 0) + 1
+            k = int(np.argmin(np.abs(np.asarray(ts) - (step.t - step.dt))))  # the step's reference frame
+            ref_pose, ref_cov = poses[k], covs[k]
+            delta, dcov = (step.delta, step.cov) if step.ok else (None, None)
+            if step.ok:
+                inliers.append(step.n_inliers)
+            if wheel is not None:
+                w = integrate_wheel(wheel, step.t - step.dt, step.t, oc.wheel_sigma_v, oc.wheel_sigma_omega)
+                if w is not None and step.status != "still":
+                    delta, dcov = fuse_wheel_odometry(delta, dcov, *w)
+            if delta is None and step.status == "still":
+                delta, dcov = np.zeros(3), np.zeros((3, 3))
+            elif delta is None and last is not None:  # bridge: constant velocity, doubled std
+                delta, dcov = last[0] * step.dt, 4.0 * last[1] * step.dt ** 2
+            elif delta is None:
+                delta, dcov = np.zeros(3), np.zeros((3, 3))
+            elif step.dt > 0:
+                last = (delta / step.dt, dcov / step.dt ** 2)
+            pose, cov = compose_with_cov(ref_pose, ref_cov, delta, dcov)
+        ts.append(frame.t)
+        poses.append(pose)
+        covs.append(cov)
+    traj = Trajectory(np.array(ts), np.array(poses).reshape(-1, 3), np.array(covs).reshape(-1, 3, 3))
+    n_steps = max(len(ts) - 1, 1)
+    summary = {"frames": len(ts), "skipped_frames": len(recording.skipped), "frontend": oc.frontend,
+               "steps_by_status": status, "failed_steps": sum(v for k, v in status.items() if k not in ("ok", "still")),
+               "mean_inliers": float(np.mean(inliers)) if inliers else 0.0,
+               "vo_ms_per_frame": 1000.0 * vo_wall / n_steps, "vo_cpu_ms_per_frame": 1000.0 * vo_cpu / n_steps,
+               "path_length_m": traj.path_length(), "wheel_fusion": wheel is not None}
+    return traj, summary
+
+
+def drift(traj, groundtruth, lengths=(5.0, 10.0, 20.0), keep_fn=None) -> dict:
+    """KITTI-style VO drift of a trajectory against ground truth, pooled over every segment of each
+    length in ``lengths`` (m; all start poses): translation error in % of distance and heading error in
+    deg/100 m (means), plus the end-point error. ``keep_fn(gt_poses) -> bool mask`` excludes frames."""
+    from .metrics import associate, rpe
+
+    a = associate(traj, groundtruth)
+    keep = None if keep_fn is None else np.asarray(keep_fn(a.gt), bool)
+    r = rpe(a.est, a.gt, lengths, all_pairs=True, keep=keep)
+    pct = np.concatenate([v["translation_pct"] for v in r.values()]) if r else np.array([np.nan])
+    rot = np.concatenate([v["rotation_deg_per_100m"] for v in r.values()]) if r else np.array([np.nan])
+    end = compose(inverse(a.gt[-1]), a.est[-1])
+    per = {f"{k:g}": {"translation_pct": float(np.nanmean(v["translation_pct"])),
+                      "heading_deg_per_100m": float(np.nanmean(v["rotation_deg_per_100m"])),
+                      "segments": len(v["pairs"])} for k, v in r.items()}
+    return {"translation_pct": float(np.nanmean(pct)), "heading_deg_per_100m": float(np.nanmean(rot)),
+            "segments": len(pct), "lengths_m": [float(k) for k in r], "per_length": per,
+            "gt_path_m": float(np.sum(np.linalg.norm(np.diff(a.gt[:, :2], axis=0), axis=1))),
+            "end_error_m": float(np.hypot(end[0], end[1])), "end_heading_error_deg": float(np.degrees(abs(end[2])))}
