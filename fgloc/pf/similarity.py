@@ -1,0 +1,81 @@
+"""Similarity between an observed lane mask and many map views -> particle likelihoods.
+
+Every similarity is an object with ``prepare(observed (h, w)) -> state`` and
+``distance(state, views (N, h, w)) -> (N,)`` distances in about [0, 1] (0 = identical), so the filter
+is agnostic of which one it uses (config ``pf.similarity``):
+
+- ``hog-l2``: 1 - cosine similarity of HOG descriptors (= half the squared L2 distance of the
+  unit-normalised descriptors).
+- ``hog-chi2``: chi-square distance of the unit-L1-normalised HOG descriptors, halved (in [0, 1]).
+- ``chamfer``: mean distance from each view's paint to the nearest observed paint
+  (``cv2.distanceTransform`` of the observation, truncated at ``truncate_m``), over ``truncate_m``.
+
+Distances become weights with a temperature: ``w_i ∝ exp(-(d_i - min d) / T)``.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .hog import HogParams, hog
+
+
+class HogSimilarity:
+    def __init__(self, params: HogParams | None = None, metric: str = "l2"):
+        if metric not in ("l2", "chi2"):
+            raise ValueError(f"unknown HOG metric {metric!r} (l2 or chi2)")
+        self.params = params or HogParams()
+        self.metric = metric
+
+    def _norm(self, d: np.ndarray) -> np.ndarray:
+        if self.metric == "l2":
+            return d / (np.linalg.norm(d, axis=-1, keepdims=True) + 1e-9)
+        return d / (d.sum(axis=-1, keepdims=True) + 1e-9)
+
+    def prepare(self, observed: np.ndarray) -> np.ndarray:
+        return self._norm(hog(observed, self.params))[0]
+
+    def distance(self, obs: np.ndarray, views: np.ndarray) -> np.ndarray:
+        d = self._norm(hog(views, self.params))
+        if self.metric == "l2":
+            return 1.0 - d @ obs
+        return 0.5 * np.sum((d - obs) ** 2 / (d + obs + 1e-9), axis=-1)
+
+
+class ChamferSimilarity:
+    """``pixel_m`` = view pixel size (m), ``truncate_m`` = distance at which a miss stops costing more,
+    ``paint_level`` = share of the brightest observed value that counts as paint."""
+
+    def __init__(self, pixel_m: float, truncate_m: float = 0.5, paint_level: float = 0.5):
+        self.pixel_m = pixel_m
+        self.truncate_m = truncate_m
+        self.paint_level = paint_level
+
+    def prepare(self, observed: np.ndarray) -> np.ndarray:
+        # paint = at least paint_level of the brightest observed pixel (thin lines fade when blurred)
+        no_paint = (observed < self.paint_level * max(float(observed.max()), 1e-6)).astype(np.uint8)
+        dt = cv2.distanceTransform(no_paint, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * self.pixel_m
+        return (np.minimum(dt, self.truncate_m) / self.truncate_m).astype(np.float32).ravel()
+
+    def distance(self, dt: np.ndarray, views: np.ndarray) -> np.ndarray:
+        v = views.reshape(len(views), -1)
+        paint = v.sum(axis=1)
+        d = (v @ dt) / np.maximum(paint, 1e-6)
+        return np.where(paint > 1e-3, d, 1.0)  # a view with no paint matches nothing
+
+
+def make_similarity(kind: str, params: HogParams, pixel_m: float, truncate_m: float = 0.5):
+    """The similarity named by config ``pf.similarity``: hog-l2, hog-chi2 or chamfer."""
+    if kind == "hog-l2":
+        return HogSimilarity(params, "l2")
+    if kind == "hog-chi2":
+        return HogSimilarity(params, "chi2")
+    if kind == "chamfer":
+        return ChamferSimilarity(pixel_m, truncate_m)
+    raise ValueError(f"unknown similarity {kind!r} (hog-l2, hog-chi2 or chamfer)")
+
+
+def weights_from_distances(d: np.ndarray, temperature: float) -> np.ndarray:
+    """Normalised likelihood weights exp(-(d - min d) / T)."""
+    w = np.exp(-(d - d.min()) / temperature)
+    return w / w.sum()
