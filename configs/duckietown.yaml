@@ -1,0 +1,42 @@
+# fgloc pipeline config for the Duckiebot (shared data duckietown-autobot04), a robot about 1/10 of a car.
+# Use it with the calibrated camera (the recording's own camera.yaml holds the fleet-default mounting):
+#   fgloc localize ../shared/data/duckietown-autobot04 --config configs/duckietown.yaml \
+#       --camera-file configs/cameras/duckietown-autobot04.yaml --backend isam2 --out /tmp/duck-isam2
+# or a recording copy that points at it (for `smooth`, `odometry` and the suite):
+#   python tools/with_camera.py ../shared/data/duckietown-autobot04 configs/cameras/duckietown-autobot04.yaml \
+#       --out /tmp/duck-cal
+# Every length is the kart default (configs/default.yaml) scaled to the robot unless a comment says why not;
+# keys not given keep their defaults.
+bev:
+  x_min: 0.12        # the lowest image row meets the ground about 0.12 m ahead (camera 0.10 m high, pitch 18.5 deg)
+  x_max: 0.60        # beyond ~0.6 m a BEV pixel of 2 mm is smeared over less than one image row
+  y_max: 0.30        # the robot's lane (0.21 m) and the neighbour lane's centre tape
+  resolution: 0.002
+lanes:
+  preset: duckietown
+odometry:
+  frontend: orb      # fgloc odometry on the real floor: after 15 s ORB has turned 183 deg (GT 179), lk 228
+  max_translation: 0.15
+  keyframe_distance: 0.1
+  keyframe_angle: 0.2
+pf:
+  n_particles: 400   # with 200 and temperature 0.02 the cloud collapses to a line (rank-deficient covariance)
+  temperature: 0.05
+  converged_spread_m: 0.05
+  blur_m: 0.005
+  chamfer_truncate_m: 0.05
+  motion_noise_min: [0.005, 0.003, 0.01]
+  failed_step_sigma: [0.015, 0.005, 0.03]
+  multimodal_separation_m: 0.1
+  recovery_sigma: [0.03, 0.1]
+kalman:
+  accel_sigma: 0.2
+  pose_sigma: [0.002, 0.002, 0.01]
+  init_speed_sigma: 0.3
+backend:
+  keyframe_distance: 0.03
+  measurement_floor_xy: 0.002
+  odometry_floor_xy: 0.0002
+  odometry_fallback_xy: 0.01
+mapping:
+  resolution: 0.005

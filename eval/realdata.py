@@ -1,0 +1,178 @@
+"""The real-data results: one command converts what needs converting into a temporary folder, runs the
+real-data suite and writes the results table (markdown) and figures into ``docs/results/realdata/``.
+
+    OMP_NUM_THREADS=1 python eval/realdata.py [--workdir /tmp/fgloc-realdata] [--workers 2] [--skip-suite]
+
+Steps:
+1. Duckietown (``$FGLOC_DATA/duckietown-autobot04``): a copy that uses the calibrated camera
+   ``configs/cameras/duckietown-autobot04.yaml`` (tools/with_camera.py), and one with the camera height
+   scaled by 0.21/0.236 (the BEV lane width is 0.236 m where the map says 0.21 m).
+2. KITTI 01 clip: tools/convert_kitti.py into the workdir.
+3. Visual odometry drift against GT for both (``fgloc.odometry.dead_reckon`` + ``drift``; Duckietown
+   scored without GT poses at y < 0).
+4. ``eval/suites/realdata.yaml`` (every back end on Duckietown, GT y < 0 excluded) via ``fgloc.suite``.
+5. ``docs/results/realdata/README.md`` (tables, targets of issue 11 with pass/fail) and figures
+   (tools/make_realdata_figures.py).
+"""
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import json
+import math
+import os
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from fgloc.config import load_config  # noqa: E402
+from fgloc.formats.recording import read_recording  # noqa: E402
+from fgloc.odometry import dead_reckon, drift  # noqa: E402
+
+DATA = Path(os.environ.get("FGLOC_DATA", REPO.parent / "shared" / "data"))
+DOCS = REPO / "docs" / "results" / "realdata"
+SUITE = REPO / "eval" / "suites" / "realdata.yaml"
+CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"
+HEIGHT_SCALE = 0.21 / 0.236  # map lane width / BEV lane width (eval/calib_report.py)
+TARGETS = {"lateral_mae_m": 0.05, "heading_mae_rad": 0.05, "longitudinal_rmse_m": 0.15, "max_error_m": 0.15}
+
+
+def _tool(name: str):
+    spec = importlib.util.spec_from_file_location(name, REPO / "tools" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def prepare(workdir: Path) -> dict[str, Path]:
+    """The recordings the suite and the drift figures read, written into ``workdir``."""
+    with_camera = _tool("with_camera").with_camera
+    duck = DATA / "duckietown-autobot04"
+    recs = {"duckietown": with_camera(duck, CAMERA, workdir / "duckietown-autobot04-cal"),
+            "duckietown-h089": with_camera(duck, CAMERA, workdir / "duckietown-autobot04-h089", HEIGHT_SCALE)}
+    kitti = workdir / "kitti01"
+    if not (kitti / "recording.yaml").is_file():
+        _tool("convert_kitti").convert(DATA / "kitti-odometry-01-clip", kitti)
+    recs["kitti01"] = kitti
+    return recs
+
+
+def vo_drift(recs: dict[str, Path]) -> list[dict]:
+    """Dead-reckoning drift rows: (name, config, lengths, translation %, heading deg/100 m, end error)."""
+    rows = []
+    for name, config, lengths, keep in [
+            ("duckietown", "configs/duckietown.yaml", (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
+            ("duckietown-h089", "configs/duckietown.yaml", (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
+            ("kitti01", "configs/kitti.yaml", (10.0, 20.0, 40.0), None)]:
+        rec = read_recording(recs[name])
+        cfg = load_config(REPO / config)
+        traj, summary = dead_reckon(rec, cfg, progress=False)
+        d = drift(traj, rec.groundtruth, lengths=lengths, keep_fn=keep)
+        rows.append({"recording": name, "config": config, "frames": summary["frames"],
+                     "failed_steps": summary["failed_steps"], "path_m": summary["path_length_m"],
+                     "ms_per_frame": summary["vo_ms_per_frame"], **d})
+    return rows
+
+
+def _num(r: dict, *keys, scale: float = 1.0):
+    for k in keys:
+        if not isinstance(r, dict) or k not in r:
+            return None
+        r = r[k]
+    return r * scale if isinstance(r, (int, float)) else None
+
+
+def _f(v, digits: int = 3) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
+
+
+def localisation_rows(results: list[dict]) -> list[list[str]]:
+    rows = []
+    for r in results:
+        if "error" in r:
+            rows.append([r["job"], r["backend"], "error: " + r["error"][:80]] + [""] * 8)
+            continue
+        m = r.get("metrics", {})
+        fr = m.get("frames", {})
+        lat = _num(m, "vehicle_frame", "lateral_m", "mae")
+        hdg = _num(m, "vehicle_frame", "heading_deg", "mae", scale=math.pi / 180)
+        lon = _num(m, "vehicle_frame", "longitudinal_m", "rmse")
+        mx = _num(m, "ate", "translation_m", "max")
+        ok = all(v is not None for v in (lat, hdg, lon, mx)) and lat < TARGETS["lateral_mae_m"] and \
+            hdg < TARGETS["heading_mae_rad"] and lon < TARGETS["longitudinal_rmse_m"] and mx < TARGETS["max_error_m"]
+        rows.append([r["job"], r["backend"], f"{fr.get('used', '-')}/{fr.get('associated', '-')} "
+                     f"({fr.get('excluded', '-')} excl.)", _f(lat), _f(hdg), _f(lon),
+                     _f(_num(m, "ate", "translation_m", "rmse")), _f(mx),
+                     _f(_num(m, "rpe", "translation_pct"), 1), _f(r.get("fps"), 1), "yes" if ok else "no"])
+    return rows
+
+
+def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]) -> Path:
+    heads = ["recording", "back end", "frames scored / with GT", "lateral MAE m", "heading MAE rad",
+             "longitudinal RMSE m", "ATE RMSE m", "max error m", "RPE %", "frames/s", "issue-11 targets met"]
+    md = ["# Real data results", "",
+          "Made by `OMP_NUM_THREADS=1 python eval/realdata.py` (suite `eval/suites/realdata.yaml`, configs "
+          "`configs/duckietown.yaml`, `configs/kitti.yaml`, camera `configs/cameras/duckietown-autobot04.yaml`).", "",
+          "## Duckietown autobot04: localisation on the real map", "",
+          "Scored against the watchtower ground truth, **excluding GT poses with y < 0** (about 6 % of the GT sits "
+          "0.25-0.45 m south of the bottom road: a watchtower error, see ../shared/data/README.md). Targets "
+          f"(issue 11): lateral MAE < {TARGETS['lateral_mae_m']} m, heading MAE < {TARGETS['heading_mae_rad']} rad, "
+          f"longitudinal RMSE < {TARGETS['longitudinal_rmse_m']} m, every scored frame within "
+          f"{TARGETS['max_error_m']} m. `duckietown-h089` = camera height x 0.21/0.236 (tools/with_camera.py --height-scale).", "",
+          "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
+    md += ["| " + " | ".join(r) + " |" for r in localisation_rows(results)]
+    md += ["", "## Visual odometry drift against ground truth (dead reckoning from the start pose)", "",
+           "| recording | config | frames | failed steps | VO path m | segments m | translation drift % | "
+           "heading drift deg/100 m | end error m | GT path m | VO ms/frame |", "|" + "---|" * 11]
+    for d in drift_rows:
+        md.append(f"| {d['recording']} | `{d['config']}` | {d['frames']} | {d['failed_steps']} | {d['path_m']:.2f} | "
+                  f"{', '.join(f'{x:g}' for x in d['lengths_m'])} | {d['translation_pct']:.2f} | "
+                  f"{d['heading_deg_per_100m']:.1f} | {d['end_error_m']:.3f} | {d['gt_path_m']:.2f} | "
+                  f"{d['ms_per_frame']:.1f} |")
+    md += ["", "KITTI target (issue 11): drift under 3 % over the clip.", "",
+           "## RDW kart stills", "", "Stitched BEV of the three cameras and HSV lane masks: "
+           "[`docs/figures/rdw_bev_masks.png`](../../figures/rdw_bev_masks.png) (tools/convert_rdw.py).", "",
+           "## Figures", ""] + [f"![{f}]({f})" for f in figures]
+    path = DOCS / "README.md"
+    path.write_text("\n".join(md) + "\n", encoding="utf-8")
+    return path
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--workdir", type=Path, default=Path(os.environ.get("FGLOC_REALDATA_TMP", "/tmp/fgloc-realdata")))
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--skip-suite", action="store_true", help="reuse the suite results already in the workdir")
+    a = ap.parse_args()
+    if not (DATA / "duckietown-autobot04" / "recording.yaml").is_file():
+        sys.exit(f"error: no real data at {DATA} (set FGLOC_DATA)")
+    a.workdir.mkdir(parents=True, exist_ok=True)
+    os.environ["FGLOC_REALDATA_TMP"] = str(a.workdir)
+    recs = prepare(a.workdir)
+    drift_rows = vo_drift(recs)
+    print(json.dumps(drift_rows, indent=1, default=float))
+    suite_dir = a.workdir / "suite"
+    if a.skip_suite:
+        results = json.loads((suite_dir / "results.json").read_text())
+    else:
+        from fgloc.suite import run_suite
+        results = run_suite(SUITE, suite_dir, workers=a.workers)
+    DOCS.mkdir(parents=True, exist_ok=True)
+    figs = _tool("make_realdata_figures")
+    rec = read_recording(recs["duckietown"])
+    lane_map = rec.load_map()
+    runs = [figs.run_figures(Path(r["out"]), rec, lane_map, DOCS, "duckietown", 0.0) for r in results
+            if r["job"] == "duckietown" and "error" not in r and (Path(r["out"]) / "trajectory.tum").is_file()]
+    names = []
+    if runs:
+        figs.plot_backends(DOCS / "duckietown_backends.png", runs, lane_map,
+                           f"{rec.name}, every back end (GT y < 0 m excluded)")
+        names = ["duckietown_backends.png"] + [f"duckietown_{r['label']}_{k}.png" for r in runs
+                                               for k in ("trajectory", "errors")]
+    print(f"wrote {write_readme(results, drift_rows, names)}")
+
+
+if __name__ == "__main__":
+    main()

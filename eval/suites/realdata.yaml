@@ -1,0 +1,18 @@
+# Real recordings (shared data), every back end. Run through eval/realdata.py, which first writes the
+# recordings this suite reads into ${FGLOC_REALDATA_TMP} (default /tmp/fgloc-realdata):
+#   duckietown-autobot04-cal   the Duckietown run with the calibrated camera (tools/with_camera.py)
+#   duckietown-autobot04-h089  the same with the camera height x 0.21/0.236 (BEV lane-width correction)
+# Scoring excludes GT poses with y < 0 (a watchtower error, see ../shared/data/README.md).
+# KITTI has no map: its odometry drift is measured by eval/realdata.py directly (fgloc.odometry.drift).
+name: real data
+jobs:
+- name: duckietown
+  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
+  config: configs/duckietown.yaml
+  eval: {exclude_y_below: 0.0}
+  backends: [odometry, kalman, isam2, smooth]
+- name: duckietown-h089
+  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-h089
+  config: configs/duckietown.yaml
+  eval: {exclude_y_below: 0.0}
+  backends: [isam2]

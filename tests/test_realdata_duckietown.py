@@ -1,0 +1,115 @@
+"""The Duckietown pipeline on the real autobot04 run: the first 42 frames (1.5 s, about 0.5 m, up to the
+recording's first timestamp stall at frame 42->43, see docs/results/realdata/README.md) through
+``fgloc localize --camera-file`` with configs/duckietown.yaml, scored against the watchtower GT with GT
+y < 0 excluded; and tools/with_camera.py. Skips without the data.
+
+Measured (fgloc localize ... --max-frames 42, then fgloc eval --exclude-y-below 0): lateral MAE 0.0098 m,
+heading MAE 1.92 deg (0.034 rad), longitudinal RMSE 0.052 m, max position error 0.079 m (the estimate runs
+about 5 cm ahead of the watchtower GT)."""
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from conftest import REPO, data_path
+from fgloc.cli import app
+from fgloc.formats.recording import read_recording
+
+CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"
+CONFIG = REPO / "configs" / "duckietown.yaml"
+N_FRAMES = 42
+LATERAL_MAE_BOUND = 0.02       # m (measured 0.0098; issue-11 target 0.05)
+HEADING_MAE_BOUND = 0.05       # rad (measured 0.034; the issue-11 target)
+LONGITUDINAL_RMSE_BOUND = 0.10  # m (measured 0.052; issue-11 target 0.15)
+MAX_ERROR_BOUND = 0.15         # m (measured 0.079; the issue-11 "always within")
+
+
+def _with_camera():
+    spec = importlib.util.spec_from_file_location("with_camera", REPO / "tools" / "with_camera.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.with_camera
+
+
+def test_with_camera_copy_uses_the_given_camera(tmp_path):
+    src = data_path("duckietown-autobot04")
+    out = _with_camera()(src, CAMERA, tmp_path / "rec", height_scale=0.89)
+    rec, orig = read_recording(out), read_recording(src)
+    assert len(rec) == len(orig) == 816
+    assert rec.camera.extrinsics.z == pytest.approx(0.089, abs=1e-9)   # 0.10 m x 0.89
+    assert rec.camera.extrinsics.pitch == pytest.approx(0.3228539919016335, abs=1e-9)  # the calibrated pitch
+    assert rec.map_path.resolve() == orig.map_path.resolve()
+    assert np.array_equal(rec.timestamps, orig.timestamps)
+    assert not any(p.is_file() and p.stat().st_size > 100_000 for p in out.iterdir())  # nothing copied
+
+
+def test_with_camera_refuses_a_foreign_folder(tmp_path):
+    src = data_path("duckietown-autobot04")
+    (tmp_path / "other.txt").write_text("x")
+    with pytest.raises(FileExistsError, match="holds no recording.yaml"):
+        _with_camera()(src, CAMERA, tmp_path)
+
+
+@pytest.fixture(scope="module")
+def slice_run(tmp_path_factory):
+    src = data_path("duckietown-autobot04")
+    out = tmp_path_factory.mktemp("duck") / "isam2"
+    res = CliRunner().invoke(app, ["localize", str(src), "--camera-file", str(CAMERA), "--config", str(CONFIG),
+                                   "--backend", "isam2", "--max-frames", str(N_FRAMES), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    summary = json.loads((out / "summary.json").read_text())
+    from fgloc.formats.trajectory import read_tum
+    from fgloc.metrics import evaluate
+    rec = read_recording(src)
+    ev = evaluate(read_tum(out / "trajectory.tum"), rec.groundtruth, rec.load_map(), exclude_y_below=0.0)
+    return out, summary, ev
+
+
+def test_slice_runs_every_frame_with_the_calibrated_camera(slice_run):
+    out, summary, ev = slice_run
+    assert summary["frames"] == N_FRAMES
+    assert summary["non_finite"] == 0
+    cam = (out / "config.yaml").read_text()
+    assert "resolution: 0.002" in cam                       # the Duckietown BEV, not the kart default
+    assert ev.summary["frames"]["used"] >= 0.9 * N_FRAMES    # GT covers the slice (15 Hz, interpolated)
+
+
+def test_slice_errors_within_bounds(slice_run):
+    _, _, ev = slice_run
+    v, ate = ev.summary["vehicle_frame"], ev.summary["ate"]["translation_m"]
+    assert v["lateral_m"]["mae"] < LATERAL_MAE_BOUND
+    assert math.radians(v["heading_deg"]["mae"]) < HEADING_MAE_BOUND
+    assert v["longitudinal_m"]["rmse"] < LONGITUDINAL_RMSE_BOUND
+    assert ate["max"] < MAX_ERROR_BOUND
+
+
+def test_realdata_suite_and_configs_load():
+    from fgloc.config import load_config
+    from fgloc.suite import load_suite
+    suite = load_suite(REPO / "eval" / "suites" / "realdata.yaml")
+    assert [j["name"] for j in suite["jobs"]] == ["duckietown", "duckietown-h089"]
+    assert all(j["eval"] == {"exclude_y_below": 0.0} for j in suite["jobs"])
+    duck, kitti = load_config(CONFIG), load_config(REPO / "configs" / "kitti.yaml")
+    assert (duck.bev.x_max - duck.bev.x_min) / duck.bev.resolution == pytest.approx(240, abs=1e-6)
+    assert duck.lanes.preset == "duckietown" and kitti.lanes.preset == "gray"
+
+
+def test_kitti_clip_odometry_drift(tmp_path):
+    """configs/kitti.yaml on the 51-frame KITTI 01 clip: measured 3.54 % translation drift over 10/20/40 m
+    segments, 2.7 deg/100 m, 0 failed steps (eval/realdata.py)."""
+    from fgloc.config import load_config
+    from fgloc.odometry import dead_reckon, drift
+    spec = importlib.util.spec_from_file_location("convert_kitti", REPO / "tools" / "convert_kitti.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rec = read_recording(mod.convert(data_path("kitti-odometry-01-clip"), tmp_path / "kitti01"))
+    traj, summary = dead_reckon(rec, load_config(REPO / "configs" / "kitti.yaml"), progress=False)
+    d = drift(traj, rec.groundtruth, lengths=(10.0, 20.0, 40.0))
+    assert summary["failed_steps"] == 0
+    assert d["translation_pct"] < 4.5
+    assert d["heading_deg_per_100m"] < 10.0
