@@ -83,3 +83,19 @@ def rotate_cov(cov, yaw):
     R = np.zeros(yaw.shape + (3, 3))
     R[..., 0, 0], R[..., 0, 1], R[..., 1, 0], R[..., 1, 1], R[..., 2, 2] = c, -s, s, c, 1.0
     return R @ cov @ np.swapaxes(R, -1, -2)
+
+
+def compose_with_cov(pose, cov, delta, delta_cov) -> tuple[np.ndarray, np.ndarray]:
+    """``pose ∘ delta`` and its covariance, first order: J_p P J_pᵀ + J_d Q J_dᵀ (pose and delta independent).
+
+    ``cov`` is the covariance of ``pose`` in its parent frame, ``delta_cov`` that of ``delta`` in the
+    frame ``pose``; the result is in the parent frame. Works for map poses and for relative offsets.
+    """
+    pose, delta = np.asarray(pose, float), np.asarray(delta, float)
+    c, s = np.cos(pose[2]), np.sin(pose[2])
+    j_pose = np.array([[1.0, 0.0, -s * delta[0] - c * delta[1]],
+                       [0.0, 1.0, c * delta[0] - s * delta[1]],
+                       [0.0, 0.0, 1.0]])
+    j_delta = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    out = j_pose @ np.asarray(cov, float) @ j_pose.T + j_delta @ np.asarray(delta_cov, float) @ j_delta.T
+    return compose(pose, delta), 0.5 * (out + out.T)

@@ -4,15 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry import compose, wrap_angle
-
-
-def compose_with_cov(pose, pose_cov, delta, delta_cov) -> tuple[np.ndarray, np.ndarray]:
-    """``compose(pose, delta)`` and its first-order covariance (pose and delta independent)."""
-    c, s = np.cos(pose[2]), np.sin(pose[2])
-    Ja = np.array([[1.0, 0.0, -s * delta[0] - c * delta[1]], [0.0, 1.0, c * delta[0] - s * delta[1]], [0, 0, 1.0]])
-    Jb = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return compose(pose, delta), Ja @ pose_cov @ Ja.T + Jb @ delta_cov @ Jb.T
+from ..geometry import compose_with_cov, wrap_angle
 
 
 def _arc(ds: float, dth: float) -> tuple[np.ndarray, np.ndarray]:
