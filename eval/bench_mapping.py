@@ -1,0 +1,250 @@
+"""Map-building benchmark on simulated laps of the shipped map (issue 8's "done when" figures).
+
+    OMP_NUM_THREADS=1 python eval/bench_mapping.py [--laps 3] [--fps 30] [--seed 1] [--data /tmp/fgloc-mapping]
+        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600] [--set section.key=value ...]
+
+Renders ``--laps`` laps of ``maps/rdw-practice`` (route lap-left, realistic preset) into ``--data`` once and
+reuses them. Builds the map anchored at the start pose and prints: closures proposed / accepted /
+rejected, the planted false candidate, the closure nearest each lap crossing, trajectory error vs GT
+before / after, and the chamfer distance between the built and the true paint (both directions) in
+the start-pose frame - plus, to tell the error sources apart, the same distance for the map accumulated
+on the GT poses (lane masks only) and on the optimised poses rigidly aligned to GT (map shape only).
+``--compare-icp`` re-verifies every candidate with each registration and prints accepted counts and the
+error of the verified relative poses against GT. ``--localize N`` localises N frames of a fresh lap
+(seed + 1) on the built map and on the true map (fgloc.pipeline.localize_recording) and prints both
+lateral errors.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import pickle
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fgloc.bev import BevGrid
+from fgloc.config import load_config
+from fgloc.formats.maps import LaneMap, read_map
+from fgloc.formats.recording import read_recording
+from fgloc.formats.trajectory import Trajectory
+from fgloc.geometry import between, compose
+from fgloc.mapping import accumulate, build_map, chamfer_summary, paint_distances, track_recording, write_build
+from fgloc.mapping.accumulate import lane_map_from_probability
+from fgloc.mapping.build import map_grid_for
+from fgloc.mapping.loops import verify
+from fgloc.metrics import align_se2, associate, interpolate_poses
+
+REPO = Path(__file__).resolve().parents[1]
+MAP = REPO / "maps" / "rdw-practice"
+
+
+def recording(folder: Path, laps: float, fps: float, seed: int, route: str):
+    if not (folder / "recording.yaml").is_file():
+        from fgloc.sim import simulate
+        print(f"rendering {laps:g} laps of {route} at {fps:g} fps into {folder} (once)")
+        simulate(MAP, folder, laps=laps, route=route, conditions="realistic", seed=seed, fps=fps, overwrite=True,
+                 progress=False)
+    return read_recording(folder)
+
+
+def chamfer_line(label: str, built: LaneMap, observed, truth: LaneMap) -> dict:
+    s = chamfer_summary(paint_distances(built, truth, observed))
+    print(f"  {label:<34} median {100 * s['both_median_m']:5.1f} cm  p95 {100 * s['both_p95_m']:5.1f} cm   "
+          f"(built->true {100 * s['built_to_truth_median_m']:.1f} / {100 * s['built_to_truth_p95_m']:.1f}, "
+          f"true->built {100 * s['truth_to_built_median_m']:.1f} / {100 * s['truth_to_built_p95_m']:.1f} cm)")
+    return s
+
+
+def map_on(poses, tracks, cfg) -> tuple[LaneMap, np.ndarray]:
+    bev, mc = BevGrid.from_config(cfg.bev), cfg.mapping
+    grid = map_grid_for(poses, bev, mc.resolution, mc.margin_m)
+    seen = [tr.seen for tr in tracks for _ in range(len(tr.t))]
+    masks = [m for tr in tracks for m in tr.masks]
+    acc = accumulate(grid, bev, poses, masks, seen)
+    prob = acc.probability(mc.min_observations)
+    return lane_map_from_probability(prob, grid, mc.paint_threshold), acc.obs >= mc.min_observations
+
+
+def lap_crossings(result, gt: Trajectory, laps: float) -> None:
+    """For every pass over the start line after the first lap: the accepted closure nearest to it."""
+    tr = result.tracks[0]
+    g, _ = interpolate_poses(gt.t, gt.poses, tr.t)
+    s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(g[:, :2], axis=0), axis=1))])
+    lap = s[-1] / laps
+    rows = [c for c in result.report["closures"] if not c["planted"]]
+    for k in range(1, int(np.ceil(laps - 1e-6))):
+        near = [c for c in rows if c["accepted"] and abs(s[c["b_node"]] - k * lap) < 0.15 * lap
+                and s[c["a_node"]] < k * lap]
+        best = min(near, key=lambda c: abs(s[c["b_node"]] - k * lap), default=None)
+        if best is None:
+            print(f"  lap crossing {k} (s = {k * lap:.0f} m): NO accepted closure within 15 % of a lap")
+        else:
+            err = between(between(g[best["a_node"]], g[best["b_node"]]), np.array(best["relative"]))
+            print(f"  lap crossing {k} (s = {k * lap:.0f} m): {len(near)} accepted closures within 15 % of a lap; "
+                  f"nearest at s = {s[best['b_node']]:.0f} m, error vs GT {100 * np.hypot(*err[:2]):.1f} cm "
+                  f"{np.degrees(abs(err[2])):.2f} deg")
+
+
+def compare_icp(result, gt: Trajectory, cfg) -> None:
+    tr = result.tracks[0]
+    g, _ = interpolate_poses(gt.t, gt.poses, tr.t)
+    for method in ("point-to-point", "point-to-plane"):
+        mc = cfg.mapping.model_copy(update={"icp_method": method})
+        t0 = time.perf_counter()
+        vs = [verify(result.submaps, c, mc) for c in result.candidates]
+        ms = 1000 * (time.perf_counter() - t0) / max(len(vs), 1)
+        errs = []
+        for c, v in zip(result.candidates, vs):
+            if v.accepted and not c.planted:
+                e = between(between(g[result.submaps[c.a].node], g[result.submaps[c.b].node]), v.relative)
+                errs.append((np.hypot(*e[:2]), abs(e[2])))
+        e = np.array(errs).reshape(-1, 2)
+        planted = [v.accepted for c, v in zip(result.candidates, vs) if c.planted]
+        print(f"  {method:<15} accepted {len(e):3d}/{len(vs) - len(planted)}, relative-pose error vs GT median "
+              f"{100 * np.median(e[:, 0]):.1f} cm p95 {100 * np.percentile(e[:, 0], 95):.1f} cm, "
+              f"{np.degrees(np.median(e[:, 1])):.2f} deg; planted accepted: {planted}; {ms:.0f} ms/candidate")
+
+
+def localize(n: int, built_dir: Path, data: Path, fps: float, seed: int, route: str, cfg) -> None:
+    from fgloc.pipeline import localize_recording
+
+    rec = recording(data / f"fresh-{route}-{fps:g}fps-{seed}", 1.0, fps, seed, route)
+    for label, m in (("true map", MAP), ("built map", built_dir)):
+        out = data / f"localize-{label.replace(' ', '-')}"
+        s = localize_recording(dataclasses.replace(rec, map_path=m), cfg, out, max_frames=n, progress=False)
+        lat = s["metrics"]["vehicle_frame"]["lateral_m"]
+        print(f"  on the {label:<9}: {s['frames']} frames, lateral error median {100 * lat['median']:.1f} cm, "
+              f"p95 {100 * lat['p95']:.1f} cm, rmse {100 * lat['rmse']:.1f} cm")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--laps", type=float, default=3.0)
+    ap.add_argument("--fps", type=float, default=30.0, help="render rate; graph nodes at about 10 Hz "
+                    "(mapping.frame_step = fps / 10 unless --set)")
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--route", default="lap-left")
+    ap.add_argument("--data", type=Path, default=Path("/tmp/fgloc-mapping"))
+    ap.add_argument("--keep", type=Path, default=None, help="write the built map folder here")
+    ap.add_argument("--compare-icp", action="store_true")
+    ap.add_argument("--localize", type=int, default=0, help="frames of a fresh lap to localise on both maps")
+    ap.add_argument("--cache", type=Path, default=None, help="pickle of the VO + masks pass: reused when present "
+                    "(to try mapping settings without re-running the front end)")
+    ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--duckietown", action="store_true", help="only the real Duckietown run")
+    args = ap.parse_args()
+    if args.duckietown:
+        duckietown(args.cache)
+        return
+    cfg = load_config(None, [f"mapping.frame_step={max(1, round(args.fps / 10))}", *args.set])
+    rec = recording(args.data / f"{args.route}-{args.laps:g}laps-{args.fps:g}fps-{args.seed}", args.laps, args.fps,
+                    args.seed, args.route)
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    t0 = time.perf_counter()
+    if args.cache is not None and args.cache.is_file():
+        track = pickle.loads(args.cache.read_bytes())
+    else:
+        track = track_recording(rec, cfg, anchor="start", progress=False)
+        if args.cache is not None:
+            args.cache.write_bytes(pickle.dumps(track))
+    t1 = time.perf_counter()
+    result = build_map([track], cfg, anchor="start", progress=False)
+    t2 = time.perf_counter()
+    r = result.report
+    print(f"{len(rec)} frames, {r['nodes']} nodes, {r['submaps']} submaps: VO + masks {t1 - t0:.0f} s "
+          f"({1000 * (t1 - t0) / len(rec):.0f} ms/frame), closures + graph + map {t2 - t1:.0f} s")
+    print(f"closures: {r['proposed']} proposed, {r['accepted']} accepted, {r['rejected']} rejected")
+    p = r["planted_false_candidate"]
+    print(f"planted false candidate (s {p['a_s_m']:.0f} m vs {p['b_s_m']:.0f} m, descriptor distance "
+          f"{p['descriptor_distance']:.3f}): {'ACCEPTED' if p['accepted'] else 'rejected'} ({p['reason']})")
+    lap_crossings(result, rec.groundtruth, args.laps)
+    acc_rows = [c for c in r["closures"] if c.get("residual_m") is not None]
+    if acc_rows:
+        res = np.array([c["residual_m"] for c in acc_rows])
+        w = np.array([c["gnc_weight"] for c in acc_rows])
+        print(f"accepted closure residuals after optimisation: median {100 * np.median(res):.1f} cm, max "
+              f"{100 * res.max():.1f} cm; GNC weight < 0.5 for {int((w < 0.5).sum())} of them")
+    e = r["trajectory_error"][0]
+    for k in ("before", "after"):
+        t = e[k]["translation_m"]
+        print(f"trajectory error vs GT {k:<6}: median {100 * t['median']:.1f} cm, p95 {100 * t['p95']:.1f} cm, "
+              f"max {100 * t['max']:.1f} cm")
+    truth = read_map(MAP)
+    print("painted-line chamfer distance, both directions pooled:")
+    chamfer_line("built map (start-pose frame)", result.lane_map, result.observed, truth)
+    a = associate(Trajectory(track.t, result.optimised), rec.groundtruth)
+    chamfer_line("map on GT poses (masks only)", *map_on(a.gt, [track], cfg), truth)
+    T = align_se2(a.est[:, :2], a.gt[:, :2])
+    chamfer_line("optimised poses SE(2)-aligned to GT",
+                 *map_on(compose(np.broadcast_to(T, a.est.shape), a.est), [track], cfg), truth)
+    print(f"  (alignment of the optimised trajectory to GT: {100 * np.hypot(*T[:2]):.1f} cm, "
+          f"{np.degrees(T[2]):.3f} deg; VO path length {track_path(result):.2f} m vs GT {gt_path(a):.2f} m)")
+    if args.keep is not None:
+        write_build(result, args.keep, cfg, [str(rec.root)])
+        print(f"wrote {args.keep}")
+    if args.compare_icp:
+        print("registration variants on the same candidates:")
+        compare_icp(result, rec.groundtruth, cfg)
+    if args.localize and args.keep is not None:
+        print(f"localising {args.localize} frames of a fresh lap:")
+        localize(args.localize, args.keep, args.data, args.fps, args.seed + 1, args.route, load_config())
+
+
+def duckietown(cache: Path | None) -> None:
+    """The real Duckietown run: build with eval/mapping_duckietown.yaml and the calibrated camera; trajectory
+    error vs GT before / after closure (GT with y < 0 excluded: watchtower error, see the data README) and
+    the built paint's distance to the town map's paint."""
+    data = Path(os.environ.get("FGLOC_DATA", REPO.parent / "shared" / "data")) / "duckietown-autobot04"
+    if not data.is_dir():
+        print(f"{data} is absent: no Duckietown figures")
+        return
+    from fgloc.formats.camera import read_camera
+
+    cfg = load_config(REPO / "eval" / "mapping_duckietown.yaml")
+    rec = dataclasses.replace(read_recording(data),
+                              camera=read_camera(REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"))
+    if cache is not None and cache.is_file():
+        track = pickle.loads(cache.read_bytes())
+    else:
+        track = track_recording(rec, cfg, anchor="start", progress=False)
+        if cache is not None:
+            cache.write_bytes(pickle.dumps(track))
+    result = build_map([track], cfg, anchor="start", progress=False)
+    r = result.report
+    print(f"duckietown-autobot04: {r['nodes']} nodes, {r['submaps']} submaps; closures {r['proposed']} proposed, "
+          f"{r['accepted']} accepted, {r['rejected']} rejected; planted: "
+          f"{'ACCEPTED' if r['planted_false_candidate']['accepted'] else 'rejected'} "
+          f"({r['planted_false_candidate']['reason']})" if r["planted_false_candidate"] else "no planted candidate")
+    for c in r["closures"]:
+        if not c["planted"]:
+            print(f"  closure s {c['a_s_m']:.2f} m <-> {c['b_s_m']:.2f} m: {'accepted' if c['accepted'] else c['reason']}, "
+                  f"fitness {c['fitness']:.2f}, rmse {100 * c['rmse_m']:.1f} cm, correction {100 * c['correction_m']:.0f} cm, "
+                  f"residual {100 * c.get('residual_m', np.nan):.1f} cm, GNC weight {c.get('gnc_weight')}")
+    for label, poses in (("before", result.odometry), ("after", result.optimised)):
+        a = associate(Trajectory(track.t, poses), rec.groundtruth)
+        keep = a.gt[:, 1] >= 0
+        e = np.linalg.norm(a.est[keep, :2] - a.gt[keep, :2], axis=1)
+        T = align_se2(a.est[keep, :2], a.gt[keep, :2])
+        ea = np.linalg.norm(compose(np.broadcast_to(T, a.est[keep].shape), a.est[keep])[:, :2] - a.gt[keep, :2], axis=1)
+        print(f"  trajectory error vs GT (y >= 0) {label:<6}: median {100 * np.median(e):.1f} cm, "
+              f"p95 {100 * np.percentile(e, 95):.1f} cm, max {100 * e.max():.1f} cm; SE(2)-aligned median "
+              f"{100 * np.median(ea):.1f} cm, max {100 * ea.max():.1f} cm")
+    truth = read_map(data / "map")
+    chamfer_line("built map (start-pose frame)", result.lane_map, result.observed, truth)
+    a = associate(Trajectory(track.t, result.optimised), rec.groundtruth)
+    chamfer_line("map on GT poses (masks + BEV only)", *map_on(a.gt, [track], cfg), truth)
+
+
+def track_path(result) -> float:
+    return float(np.linalg.norm(np.diff(result.odometry[:, :2], axis=0), axis=1).sum())
+
+
+def gt_path(a) -> float:
+    return float(np.linalg.norm(np.diff(a.gt[:, :2], axis=0), axis=1).sum())
+
+
+if __name__ == "__main__":
+    main()

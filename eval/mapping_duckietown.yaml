@@ -1,0 +1,27 @@
+# fgloc build-map on the real Duckietown run (1/10 scale robot, 0.585 m tiles):
+#   python -m fgloc build-map ../shared/data/duckietown-autobot04 --out /tmp/duck-map \
+#       --config eval/mapping_duckietown.yaml --camera configs/cameras/duckietown-autobot04.yaml
+# Every length of the mapping section is the kart default scaled to the robot (about 1/10).
+bev: {x_min: 0.1, x_max: 0.6, y_max: 0.25, resolution: 0.002}
+lanes: {preset: duckietown}
+mapping:
+  resolution: 0.005
+  frame_step: 2
+  margin_m: 0.2
+  valid_erode_px: 4
+  odometry_sigma_xy_per_m: 0.1     # this VO drifts about 10 % (metric scale about 12 % large)
+  odometry_sigma_yaw_per_m: 0.05
+  odometry_sigma_floor: [0.0005, 0.002]
+  keyframe_spacing_m: 0.25
+  submap_length_m: 1.6
+  submap_resolution: 0.005
+  min_separation_m: 4.0
+  gate_radius_m: 1.5
+  coarse_resolution: 0.01
+  peak_exclusion_m: 0.1
+  search_yaw_deg: 20.0
+  icp_max_distance: 0.025
+  max_rmse: 0.012
+  max_correction_m: 1.0
+  closure_sigma: [0.005, 0.01]
+  start_sigma: [0.001, 0.001, 0.002]

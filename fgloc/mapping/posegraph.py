@@ -1,0 +1,103 @@
+"""GTSAM pose graph over the mapping trajectory: odometry chains, start priors, robust loop closures.
+
+Nodes ``X(k)`` are the frames used for the map (every ``frame_step``-th frame of every recording, in
+one index space). Factors, all built in :func:`build_graph`:
+
+- ``PriorFactorPose2(X(first of each recording))`` - its start prior (Gaussian);
+- ``BetweenFactorPose2(X(k), X(k+1))`` - the odometry motion between consecutive nodes of one
+  recording, std ``odometry_sigma_*_per_m`` x the distance moved (floored), Gaussian;
+- ``BetweenFactorPose2(X(a), X(b))`` - each accepted loop closure (the registered relative pose), std
+  ``closure_sigma``, robust so that one wrong closure cannot bend the map (below).
+
+Solver (``mapping.robust_kernel``): ``gnc`` (default) = graduated non-convexity (gtsam
+``GncLMOptimizer``, Geman-McClure, the priors and odometry as known inliers): it starts from the
+Gaussian solution and narrows the kernel step by step, so a true closure metres from the odometry is
+kept while closures that disagree with the rest get weight 0. ``cauchy`` / ``huber`` = Levenberg-
+Marquardt with that kernel on the closure factors from the odometry poses: a fixed kernel needs a start
+near the answer, else a lone true closure metres away looks like an outlier and is switched off
+(tests/test_mapping.py shows both).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import X
+
+from ..backend.graph import map_to_local_cov, pose2, to_array
+from ..geometry import between
+
+
+@dataclass
+class Closure:
+    a: int                   # node of the earlier keyframe
+    b: int                   # node of the later keyframe
+    relative: np.ndarray     # (3,) pose of X(b) in X(a)'s frame
+
+
+def odometry_sigmas(delta: np.ndarray, cfg) -> np.ndarray:
+    """(3,) std of one odometry edge moving ``delta`` (x m, y m, yaw rad), ``cfg``: MappingConfig."""
+    d = float(np.hypot(delta[0], delta[1]))
+    fxy, fyaw = cfg.odometry_sigma_floor
+    return np.array([max(fxy, cfg.odometry_sigma_xy_per_m * d)] * 2 + [max(fyaw, cfg.odometry_sigma_yaw_per_m * d)])
+
+
+def build_graph(poses: np.ndarray, recording: np.ndarray, priors: list[tuple[int, np.ndarray, np.ndarray]],
+                closures: list[Closure], cfg, robust: bool = True) -> gtsam.NonlinearFactorGraph:
+    """The graph over nodes ``poses (N, 3)`` (odometry, map frame) of recordings ``recording (N,)``;
+    ``priors``: (node, pose, map-frame covariance). The closures come last, with the Cauchy / Huber kernel
+    when configured and ``robust``."""
+    g = gtsam.NonlinearFactorGraph()
+    for k, pose, cov in priors:
+        g.add(gtsam.PriorFactorPose2(X(k), pose2(pose),
+                                     gtsam.noiseModel.Gaussian.Covariance(map_to_local_cov(cov, pose[2]))))
+    for k in np.flatnonzero(recording[1:] == recording[:-1]):
+        delta = between(poses[k], poses[k + 1])
+        g.add(gtsam.BetweenFactorPose2(X(int(k)), X(int(k) + 1), pose2(delta),
+                                       gtsam.noiseModel.Diagonal.Sigmas(odometry_sigmas(delta, cfg))))
+    sxy, syaw = cfg.closure_sigma
+    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sxy, sxy, syaw]))
+    if robust and cfg.robust_kernel in ("cauchy", "huber"):
+        mest = gtsam.noiseModel.mEstimator
+        kernel = (mest.Cauchy if cfg.robust_kernel == "cauchy" else mest.Huber).Create(cfg.robust_param)
+        noise = gtsam.noiseModel.Robust.Create(kernel, noise)
+    for c in closures:
+        g.add(gtsam.BetweenFactorPose2(X(c.a), X(c.b), pose2(c.relative), noise))
+    return g
+
+
+def optimise(poses: np.ndarray, recording: np.ndarray, priors, closures: list[Closure], cfg,
+             max_iterations: int = 100) -> tuple[np.ndarray, dict]:
+    """Solve from the odometry poses; returns (optimised poses (N, 3), stats with each closure's weight:
+    the GNC inlier weight, or 1 with a fixed kernel)."""
+    init = gtsam.Values()
+    for k, p in enumerate(poses):
+        init.insert(X(k), pose2(p))
+    g = build_graph(poses, recording, priors, closures, cfg)
+    weights = np.ones(len(closures))
+    if cfg.robust_kernel == "gnc" and closures:
+        n_fixed = int(g.size()) - len(closures)
+        params = gtsam.GncLMParams()
+        params.setLossType(gtsam.GncLossType.GM)
+        params.setKnownInliers(list(range(n_fixed)))
+        opt = gtsam.GncLMOptimizer(g, init, params)
+        result = opt.optimize()
+        weights = np.asarray(opt.getWeights())[n_fixed:]
+        iterations = -1  # GncLMOptimizer does not report its iteration count
+    else:
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(max_iterations)
+        opt = gtsam.LevenbergMarquardtOptimizer(g, init, params)
+        result = opt.optimize()
+        iterations = int(opt.iterations())
+    out = np.array([to_array(result.atPose2(X(k))) for k in range(len(poses))])
+    return out, {"solver": cfg.robust_kernel, "factors": int(g.size()), "error_before": float(g.error(init)),
+                 "error_after": float(g.error(result)), "iterations": iterations, "gnc_weights": weights.tolist()}
+
+
+def closure_residuals(poses: np.ndarray, closures: list[Closure]) -> np.ndarray:
+    """(M, 2) per closure: translation (m) and |yaw| (rad) disagreement of ``poses`` with it."""
+    r = [between(between(poses[c.a], poses[c.b]), c.relative) for c in closures]
+    r = np.array(r).reshape(-1, 3)
+    return np.stack([np.hypot(r[:, 0], r[:, 1]), np.abs(r[:, 2])], axis=-1)

@@ -1,0 +1,292 @@
+"""Map building: accumulation, chamfer comparison, pose graph with robust closures, loop verification and
+the whole build on a small synthetic loop (masks rendered from a drawn map at true poses, odometry with
+injected drift). No camera rendering: the whole file runs in well under a minute."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fgloc.bev import BevGrid
+from fgloc.cli import app
+from fgloc.config import load_config
+from fgloc.formats.maps import LaneMap, read_map
+from fgloc.formats.trajectory import Trajectory
+from fgloc.geometry import between, compose, to_matrix
+from fgloc.mapping import (
+    MapGrid,
+    PackedMasks,
+    Track,
+    accumulate,
+    build_map,
+    chamfer_summary,
+    paint_distances,
+    write_build,
+)
+from fgloc.mapping.accumulate import observed_region
+from fgloc.mapping.loops import Candidate, path_length, verify
+from fgloc.mapping.posegraph import Closure, optimise
+
+BEV = BevGrid()  # the default 300 x 300 kart BEV, 0.02 m/px
+
+
+def loop_path(step: float = 0.5) -> np.ndarray:
+    """(N, 3) poses every ``step`` m around a 40 x 24 m rounded rectangle, counter-clockwise."""
+    a, b = 20.0, 12.0  # a squircle: straight-ish sides, rounded corners
+    t = np.linspace(0, 2 * np.pi, 4000, endpoint=False)
+    xy = np.stack([a * np.sign(np.cos(t)) * np.abs(np.cos(t)) ** 0.5, b * np.sign(np.sin(t)) * np.abs(np.sin(t)) ** 0.5], -1)
+    s = path_length(np.column_stack([xy, np.zeros(len(xy))]))
+    q = np.arange(0, s[-1], step)
+    x, y = np.interp(q, s, xy[:, 0]), np.interp(q, s, xy[:, 1])
+    yaw = np.arctan2(np.gradient(y), np.gradient(x))
+    return np.column_stack([x, y, yaw])
+
+
+def drawn_map(path: np.ndarray, res: float = 0.02) -> LaneMap:
+    """Lane lines 1.5 m left and right of the path, a dashed centre line, and irregular cross bars so that
+    every place looks different."""
+    grid = MapGrid.around(path[:, :2], res, 6.0)
+    img = np.zeros(grid.shape, np.uint8)
+    A = grid.pixel_from_frame()
+    px = lambda xy: np.rint((xy @ A[:2, :2].T + A[:2, 2]) * 8).astype(np.int32)
+    n = np.column_stack([-np.sin(path[:, 2]), np.cos(path[:, 2])])
+    for off in (1.5, -1.5):
+        cv2.polylines(img, [px(path[:, :2] + off * n)], True, 255, int(0.1 / res), cv2.LINE_AA, 3)
+    rng = np.random.default_rng(3)
+    k = 0
+    while k < len(path) - 6:  # dashes 1-3 m long with 1-3 m gaps
+        n_on = int(rng.integers(2, 7))
+        cv2.line(img, *px(path[[k, k + n_on], :2]), 255, int(0.1 / res), cv2.LINE_AA, 3)
+        k += n_on + int(rng.integers(2, 7))
+    for k in rng.choice(len(path), 9, replace=False):
+        off = rng.uniform(0.2, 1.4)
+        cv2.line(img, *px(path[[k, k], :2] + np.outer([off, -1.5], n[k])), 255, int(0.3 / res), cv2.LINE_AA, 3)
+    return LaneMap(np.where(img > 127, 255, 0).astype(np.uint8), res, grid.origin)
+
+
+def render_mask(m: LaneMap, pose: np.ndarray, bev: BevGrid = BEV) -> np.ndarray:
+    """The BEV lane mask a perfect detector sees at ``pose``: one inverse warp of the map."""
+    M = m.world_to_pixel_matrix() @ to_matrix(pose) @ bev.vehicle_from_pixel()  # BEV px -> map px
+    return cv2.warpAffine(m.image, M[:2], (bev.width, bev.height), flags=cv2.INTER_NEAREST | cv2.WARP_INVERSE_MAP)
+
+
+def drifted(poses: np.ndarray, yaw_per_m: float, scale: float) -> np.ndarray:
+    """Dead reckoning of the true steps with a heading bias per metre and a scale error."""
+    out = [poses[0]]
+    for k in range(1, len(poses)):
+        d = between(poses[k - 1], poses[k])
+        dist = np.hypot(d[0], d[1])
+        out.append(compose(out[-1], np.array([d[0] * scale, d[1] * scale, d[2] + yaw_per_m * dist])))
+    return np.array(out)
+
+
+def synthetic_track(laps: float, yaw_per_m: float = 0.001, scale: float = 1.005, noise: float = 0.01, seed: int = 0,
+                    start: int = 0, name: str = "synthetic"):
+    path = loop_path()
+    n = int(laps * len(path))
+    true = path[(start + np.arange(n)) % len(path)]
+    m = drawn_map(path)
+    rng = np.random.default_rng(seed)
+    masks = PackedMasks(BEV.shape)
+    for p in true:
+        mk = render_mask(m, p)
+        mk[rng.random(BEV.shape) < noise] = 255  # speckle false positives
+        masks.append(mk)
+    t = np.arange(n) * 0.1
+    odo = drifted(true, yaw_per_m, scale)
+    track = Track(name, t, odo, masks, observed_region(None, BEV.shape), (true[0], np.diag([1e-4, 1e-4, 1e-6])),
+                  Trajectory(t, true), {})
+    return track, true, m
+
+
+def small_cfg(*extra: str):
+    return load_config(None, ["mapping.frame_step=1", "mapping.keyframe_spacing_m=3.0", "mapping.submap_length_m=14.0",
+                              "mapping.min_separation_m=30.0", "mapping.gate_radius_m=10.0",
+                              "mapping.max_correction_m=4.0", *extra])
+
+
+def test_accumulation_recovers_paint_and_washes_out_speckles():
+    path = loop_path()[:60]  # 30 m of the loop
+    m = drawn_map(loop_path())
+    rng = np.random.default_rng(1)
+    masks = []
+    for p in path:
+        mk = render_mask(m, p)
+        mk[rng.random(BEV.shape) < 0.03] = 255
+        masks.append(mk)
+    grid = MapGrid.around(path[:, :2], 0.02, 9.0)
+    acc = accumulate(grid, BEV, path, masks, [observed_region(None, BEV.shape)] * len(path))
+    prob = acc.probability(3.0)
+    built = LaneMap(np.where(prob >= 0.4, 255, 0).astype(np.uint8), grid.resolution, grid.origin)
+    s = chamfer_summary(paint_distances(built, m, acc.obs >= 3.0))
+    assert s["built_to_truth_p95_m"] <= 0.02 + 1e-6   # no speckle survives (3 % noise per frame)
+    assert s["truth_to_built_median_m"] <= 0.02 + 1e-6
+    assert s["truth_to_built_p95_m"] <= 0.05
+
+
+def test_paint_distance_of_a_shifted_map():
+    m = drawn_map(loop_path())
+    shifted = LaneMap(m.image, m.resolution, (m.origin[0] + 0.06, m.origin[1]))  # 3 px east
+    s = chamfer_summary(paint_distances(shifted, m))
+    assert s["both_p95_m"] == pytest.approx(0.06, abs=0.021)  # lines across x are off by 6 cm, along x by 0
+    assert s["both_median_m"] <= 0.061
+
+
+def test_packed_masks_round_trip():
+    rng = np.random.default_rng(0)
+    mk = np.where(rng.random((30, 40)) < 0.3, 255, 0).astype(np.uint8)
+    pm = PackedMasks(mk.shape)
+    pm.append(mk)
+    assert np.array_equal(pm[0], mk)
+    with pytest.raises(ValueError, match="cannot join"):
+        pm.extend(PackedMasks((3, 3)))
+
+
+def square_chain(n_side: int = 25, step: float = 1.0) -> np.ndarray:
+    poses = [np.zeros(3)]
+    for k in range(4 * n_side):
+        turn = np.pi / 2 if (k + 1) % n_side == 0 else 0.0
+        poses.append(compose(poses[-1], np.array([step, 0.0, turn])))
+    return np.array(poses)
+
+
+def test_pose_graph_closure_removes_drift_and_ignores_a_false_closure():
+    cfg = load_config().mapping
+    true = square_chain()
+    odo = drifted(true, 0.004, 1.02)
+    rec = np.zeros(len(true), int)
+    prior = [(0, true[0], np.diag([1e-6, 1e-6, 1e-8]))]
+    good = [Closure(0, len(true) - 1, between(true[0], true[-1]))]
+    end_before = np.hypot(*(odo[-1, :2] - true[-1, :2]))
+    opt, stats = optimise(odo, rec, prior, good, cfg)
+    end_after = np.hypot(*(opt[-1, :2] - true[-1, :2]))
+    assert end_before > 1.0
+    assert end_after < 0.05 * end_before
+    assert stats["error_after"] < stats["error_before"]
+    # two laps, a true closure every 10 m plus a wrong one (5 m off): GNC gives it weight 0
+    true2 = np.concatenate([true, square_chain()[1:]])
+    odo2, rec2 = drifted(true2, 0.004, 1.02), np.zeros(len(true2), int)
+    n = len(true) - 1
+    good2 = [Closure(k, k + n, between(true2[k], true2[k + n])) for k in range(0, n + 1, 10)]
+    opt2, _ = optimise(odo2, rec2, prior, good2, cfg)
+    bad = good2 + [Closure(10, 60, between(true2[10], true2[60]) + np.array([5.0, 0, 0]))]
+    opt_bad, stats = optimise(odo2, rec2, prior, bad, cfg)
+    w = stats["gnc_weights"]
+    assert min(w[:-1]) > 0.5 and w[-1] < 0.1, w
+    assert np.max(np.hypot(*(opt_bad[:, :2] - opt2[:, :2]).T)) < 0.2  # of the 5 m the bad closure claims
+    # a fixed Cauchy kernel from the odometry start switches the lone true closure off (why gnc is the default)
+    cauchy = cfg.model_copy(update={"robust_kernel": "cauchy"})
+    opt_c, _ = optimise(odo, rec, prior, good, cauchy)
+    assert np.hypot(*(opt_c[-1, :2] - true[-1, :2])) > 0.5 * end_before
+
+
+@pytest.fixture(scope="module")
+def built():
+    track, true, m = synthetic_track(1.35)
+    cfg = small_cfg()
+    return build_map([track], cfg, progress=False), track, true, m, cfg
+
+
+def test_loop_is_closed_and_planted_candidate_rejected(built):
+    result, _, true, _, _ = built
+    r = result.report
+    lap = path_length(true)[len(loop_path())]
+    crossing = [c for c in r["closures"] if c["accepted"] and not c["planted"] and c["b_s_m"] > lap]
+    assert len(crossing) >= 2, r["closures"]
+    planted = r["planted_false_candidate"]
+    assert planted is not None and not planted["accepted"], planted
+    for c in crossing:  # every accepted closure agrees with the truth
+        a, b = c["a_node"], c["b_node"]
+        err = between(between(true[a], true[b]), np.array(c["relative"]))
+        assert np.hypot(err[0], err[1]) < 0.15 and abs(err[2]) < np.radians(1.0)  # 0.5 % scale x ~20 m submaps
+
+
+def test_closure_reduces_trajectory_error_and_map_matches_truth(built):
+    result, _, _, m, _ = built
+    err = result.report["trajectory_error"][0]
+    before, after = err["before"]["translation_m"], err["after"]["translation_m"]
+    assert before["max"] > 0.5
+    assert after["max"] < 0.25 * before["max"]
+    s = chamfer_summary(paint_distances(result.lane_map, m, result.observed))
+    assert s["both_median_m"] < 0.10  # the 0.5 % odometry scale error is not observable by closures
+    assert s["both_p95_m"] < 0.40
+
+
+def test_verify_rejects_a_straight_slide_and_a_wrong_place(built):
+    result, _, true, _, cfg = built
+    subs = result.submaps
+    # the same submap against itself, claimed 3 m off: coarse search finds the true place (correction 3 m)
+    c = Candidate(0, 0, np.array([3.0, 0.0, 0.0]), 0.0, 100.0)
+    v = verify(subs, c, cfg.mapping)
+    assert v.accepted and v.correction_m == pytest.approx(3.0, abs=0.05)
+    # two different places, proposed with the odometry's relative pose as the builder does: rejected
+    far = max(range(len(subs)), key=lambda i: np.hypot(*(true[subs[i].node, :2] - true[subs[0].node, :2])))
+    guess = between(subs[0].pose, subs[far].pose)
+    v = verify(subs, Candidate(0, far, guess, 0.0, subs[far].s - subs[0].s, planted=True), cfg.mapping)
+    assert not v.accepted and v.reason.startswith("fitness"), v.reason
+
+
+def test_two_recordings_merge_through_cross_recording_closures():
+    a, _, m = synthetic_track(0.6, name="first")
+    b, _, _ = synthetic_track(0.6, yaw_per_m=-0.002, scale=0.995, seed=1, start=60, name="second")
+    result = build_map([a, b], small_cfg(), progress=False)
+    r = result.report
+    cross = [c for c in r["closures"] if c["accepted"] and c["a_recording"] != c["b_recording"]]
+    assert len(cross) >= 3, r["closures"]
+    err = {e["recording"]: e for e in r["trajectory_error"]}
+    assert err["second"]["after"]["translation_m"]["median"] < 0.5 * err["second"]["before"]["translation_m"]["median"]
+    s = chamfer_summary(paint_distances(result.lane_map, m, result.observed))
+    assert s["both_median_m"] < 0.06
+
+
+def test_write_build_writes_a_readable_spec_map(built, tmp_path):
+    result, _, _, _, cfg = built
+    write_build(result, tmp_path / "map", cfg, ["synthetic"])
+    m = read_map(tmp_path / "map")
+    assert m.resolution == pytest.approx(0.02)
+    assert np.array_equal(m.image, result.lane_map.image)
+    assert (tmp_path / "map" / "probability.png").is_file() and (tmp_path / "map" / "report.json").is_file()
+
+
+def test_cli_refuses_a_bad_anchor(tmp_path):
+    r = CliRunner().invoke(app, ["build-map", str(tmp_path), "--out", str(tmp_path / "m"), "--anchor", "middle"])
+    assert r.exit_code != 0
+    assert "--anchor must be one of" in r.output
+
+
+def test_duckietown_masks_accumulated_on_ground_truth_poses_match_the_town_map():
+    """Real data: BEV lane masks of the first 300 frames (every 3rd) accumulated at the GT poses land on the
+    town map's tape (the GT itself is good to 3-4 cm; y < 0 poses are a known watchtower error, not used)."""
+    import dataclasses
+    from pathlib import Path
+
+    from conftest import data_path
+
+    from fgloc.bev import BevWarper
+    from fgloc.formats.camera import read_camera
+    from fgloc.formats.recording import read_recording
+    from fgloc.lanes import LaneDetector
+    from fgloc.mapping.build import map_grid_for
+    from fgloc.metrics import interpolate_poses
+
+    root = data_path("duckietown-autobot04")
+    cam = Path(__file__).resolve().parents[1] / "configs" / "cameras" / "duckietown-autobot04.yaml"
+    rec = read_recording(root)
+    if cam.is_file():
+        rec = dataclasses.replace(rec, camera=read_camera(cam))
+    cfg = load_config(Path(__file__).resolve().parents[1] / "eval" / "mapping_duckietown.yaml")
+    bev = BevGrid.from_config(cfg.bev)
+    warper, lanes = BevWarper(rec.camera, bev), LaneDetector(cfg.lanes)
+    frames = [f for f in rec.frames(0, 300) if f.index % 3 == 0]
+    poses, ok = interpolate_poses(rec.groundtruth.t, rec.groundtruth.poses, np.array([f.t for f in frames]))
+    keep = ok & (poses[:, 1] >= 0)
+    masks = [lanes.mask(warper.warp(f.image), warper.valid) for f, k in zip(frames, keep) if k]
+    seen = observed_region(warper.valid, bev.shape, cfg.mapping.valid_erode_px)
+    grid = map_grid_for(poses[keep], bev, 0.005, 0.2)
+    acc = accumulate(grid, bev, poses[keep], masks, [seen] * len(masks))
+    prob = acc.probability(cfg.mapping.min_observations)
+    built = LaneMap(np.where(prob >= cfg.mapping.paint_threshold, 255, 0).astype(np.uint8), grid.resolution, grid.origin)
+    s = chamfer_summary(paint_distances(built, read_map(root / "map"), acc.obs >= cfg.mapping.min_observations))
+    assert s["built_to_truth_median_m"] < 0.04, s  # measured 2.5 cm (BEV calibration and GT limit it)
+    assert s["both_median_m"] < 0.03, s            # measured 1.4 cm
