@@ -1,0 +1,134 @@
+"""Online factor-graph back end: iSAM2 over a sliding window, current pose + marginal after every update.
+
+Three solvers behind one interface (config ``backend.online_solver``), measured against each other in
+``eval/bench_backend.py``:
+
+- ``fixed_lag``: ``gtsam.IncrementalFixedLagSmoother`` - iSAM2 that marginalises keys older than the
+  window on every update (constrained ordering keeps them at the leaves). Constant state count, flat
+  latency. The default.
+- ``isam2_window``: plain ``gtsam.ISAM2`` with our own windowing: when the window has grown to twice its
+  length, a new ISAM2 is started from the newest window-length of factors plus a Gaussian prior on its
+  oldest key. For a chain with unary pose factors, marginalising everything older than key ``a`` leaves
+  exactly a unary factor on ``X(a)`` = its *filtered* marginal (given data up to ``a`` only), which we
+  stored when ``a`` was the newest key; the smoothed marginal would count the newer factors twice.
+  Bounded state count, but a latency spike at every re-base.
+- ``isam2_full``: plain ISAM2 over the whole run, no window (unbounded; the accuracy reference).
+"""
+from __future__ import annotations
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import X
+
+from ..config import BackendConfig
+from .graph import GraphBackend, local_to_map_cov, to_array
+
+
+def isam2_params(cfg: BackendConfig) -> gtsam.ISAM2Params:
+    params = gtsam.ISAM2Params()
+    params.setRelinearizeThreshold(cfg.relinearize_threshold)
+    params.relinearizeSkip = cfg.relinearize_skip
+    return params
+
+
+class FixedLagSolver:
+    """gtsam.IncrementalFixedLagSmoother with the window as its lag (seconds or key indices)."""
+
+    def __init__(self, cfg: BackendConfig):
+        self.smoother = gtsam.IncrementalFixedLagSmoother(cfg.window, isam2_params(cfg))
+
+    def update(self, graph, values, stamps: dict[int, float], latest: int) -> tuple[gtsam.Pose2, np.ndarray]:
+        self.smoother.update(graph, values, {X(k): s for k, s in stamps.items()})
+        return self.smoother.calculateEstimatePose2(X(latest)), self.smoother.marginalCovariance(X(latest))
+
+    @property
+    def n_states(self) -> int:
+        return self.smoother.calculateEstimate().size()
+
+
+class WindowedIsam2Solver:
+    """Plain ISAM2, re-based onto the newest ``window`` when it spans twice that (``window=inf``: never)."""
+
+    def __init__(self, cfg: BackendConfig, window: float):
+        self.params = isam2_params(cfg)
+        self.window = window
+        self.isam = gtsam.ISAM2(self.params)
+        self.stamps: dict[int, float] = {}
+        self.owned: dict[int, list] = {}      # factors by the newest key they touch
+        self.filtered: dict[int, tuple[gtsam.Pose2, np.ndarray]] = {}  # key -> (pose, tangent cov) as newest
+        self.anchor = 0
+        self.rebases = 0
+
+    def update(self, graph, values, stamps: dict[int, float], latest: int) -> tuple[gtsam.Pose2, np.ndarray]:
+        self.stamps.update(stamps)
+        if np.isfinite(self.window):
+            for i in range(graph.size()):
+                factor = graph.at(i)
+                newest = max(gtsam.Symbol(key).index() for key in factor.keys())  # noqa: SIM118 (gtsam, not a dict)
+                self.owned.setdefault(newest, []).append(factor)
+        self.isam.update(graph, values)
+        if self.stamps[latest] - self.stamps[self.anchor] > 2 * self.window:
+            self._rebase(latest)
+        pose, cov = self.isam.calculateEstimatePose2(X(latest)), self.isam.marginalCovariance(X(latest))
+        if np.isfinite(self.window):
+            self.filtered[latest] = (pose, cov)
+        return pose, cov
+
+    def _rebase(self, latest: int) -> None:
+        start = self.stamps[latest] - self.window
+        candidates = [k for k in self.filtered if k > self.anchor and self.stamps[k] >= start]
+        if not candidates:  # no filtered marginal stored inside the window yet (estimate() not called)
+            return
+        anchor = min(candidates)
+        estimate = self.isam.calculateEstimate()
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        pose, cov = self.filtered[anchor]
+        graph.add(gtsam.PriorFactorPose2(X(anchor), pose, gtsam.noiseModel.Gaussian.Covariance(cov)))
+        for k in range(anchor, latest + 1):
+            values.insert(X(k), estimate.atPose2(X(k)))
+            for factor in self.owned.get(k, []) if k > anchor else []:
+                graph.add(factor)
+        for store in (self.owned, self.filtered, self.stamps):
+            for k in [k for k in store if k < anchor]:
+                del store[k]
+        self.owned.pop(anchor, None)
+        self.isam = gtsam.ISAM2(self.params)
+        self.isam.update(graph, values)
+        self.anchor = anchor
+        self.rebases += 1
+
+    @property
+    def n_states(self) -> int:
+        return self.isam.calculateEstimate().size()
+
+
+class OnlineGraph(GraphBackend):
+    """iSAM2 sliding-window back end (the ``isam2`` back end): see the module doc for the solvers.
+
+    ``estimate()`` returns the current pose with the map-frame marginal covariance of the current key
+    (composed with the odometry since, for non-key frames); ``latency_stats()`` the update latency.
+    """
+
+    def __init__(self, cfg: BackendConfig | None = None):
+        super().__init__(cfg)
+        kind = self.cfg.online_solver
+        if self.cfg.window_unit == "keys" and self.cfg.window < 2:
+            raise ValueError(f"backend.window={self.cfg.window} keys: needs at least 2 so odometry has both ends")
+        if kind == "fixed_lag":
+            self.solver = FixedLagSolver(self.cfg)
+        else:
+            self.solver = WindowedIsam2Solver(self.cfg, self.cfg.window if kind == "isam2_window" else np.inf)
+
+    @property
+    def n_states(self) -> int:
+        """Pose variables the solver currently holds (bounded by the window)."""
+        return self.solver.n_states
+
+    def _stamp(self, k: int) -> float:
+        return float(k) if self.cfg.window_unit == "keys" else self.key_times[k]
+
+    def _solve(self, graph, values, new_keys):
+        latest = self.n_keys - 1
+        pose, cov_local = self.solver.update(graph, values, {k: self._stamp(k) for k in new_keys}, latest)
+        yaw = pose.theta()
+        return to_array(pose), local_to_map_cov(cov_local, yaw)
