@@ -3,6 +3,8 @@
     OMP_NUM_THREADS=1 python eval/bench_pf.py timing              # ms/frame per stage, 200 particles
     OMP_NUM_THREADS=1 python eval/bench_pf.py similarity          # hog-l2 vs hog-chi2 vs chamfer, own-view masks
     OMP_NUM_THREADS=1 python eval/bench_pf.py sim --frames 300    # PF + Kalman on a simulated drive (lanes + VO)
+    OMP_NUM_THREADS=1 python eval/bench_pf.py kidnap --frames 600 # 3 s dropped at 4/8/12 s, seeds 0-2: recovery
+    OMP_NUM_THREADS=1 python eval/bench_pf.py kidnap --hide-gap   # ... with the gap's length hidden (fallback)
     OMP_NUM_THREADS=1 python eval/bench_pf.py sim --variant similarity=chamfer --variant "view_shape=[32,64];hog_cell=4"
 
 ``timing`` and ``similarity`` use the shipped map ``maps/rdw-practice`` and the simulated kart camera's
@@ -125,7 +127,7 @@ def similarity(frames: int = 300) -> None:
 
 def prepare_sim(out: Path, frames: int, seed: int, conditions: str, route: str | None):
     """Simulate (once: reused when ``out`` exists) and run BEV -> lane masks -> VO over the recording;
-    the per-frame masks and steps are cached in ``out/pf_inputs.npz``."""
+    the per-frame masks and steps are cached in ``out/pf_inputs_<hash of the lane/VO code>.npz``."""
     from fgloc.config import LaneConfig, OdometryConfig
     from fgloc.formats.recording import read_recording
     from fgloc.lanes import LaneDetector
@@ -138,13 +140,17 @@ def prepare_sim(out: Path, frames: int, seed: int, conditions: str, route: str |
     rec = read_recording(out)
     grid = BevGrid()
     warper = BevWarper(rec.camera, grid)
-    cache = out / "pf_inputs.npz"
+    # keyed by the lane and VO code and configs: a stale cache would score an old VO
+    import hashlib
+    key = hashlib.sha1(b"".join((REPO / "fgloc" / f).read_bytes() for f in ("lanes.py", "odometry.py"))
+                       + repr((LaneConfig(), OdometryConfig())).encode()).hexdigest()[:10]
+    cache = out / f"pf_inputs_{key}.npz"
     if cache.is_file():
         z = np.load(cache)
         steps = [None] + [OdometryStep(float(t), float(dt), d, c if ok else None, int(n), bool(ok))
                           for t, dt, d, c, n, ok in zip(z["t"][1:], z["dt"], z["delta"], z["cov"], z["n"], z["ok"])]
         return rec, grid, warper, z["t"], list(z["masks"]), steps
-    det, vo = LaneDetector(LaneConfig()), VisualOdometry(OdometryConfig(), grid)
+    det, vo = LaneDetector(LaneConfig()), VisualOdometry(OdometryConfig(), grid, rec.camera)
     times, masks, steps = [], [], []
     for frame in rec.frames():
         bev = warper.warp(frame.image)
@@ -172,13 +178,8 @@ def sim(frames: int, seed: int, conditions: str, route: str | None, out: Path | 
     w = 15  # straights: heading changes by under 0.02 rad over +-15 frames (about +-1.5 m)
     straight = np.abs(yaw[np.minimum(np.arange(len(yaw)) + w, len(yaw) - 1)] - yaw[np.maximum(np.arange(len(yaw)) - w, 0)]) < 0.02
     gap_end = None
-    if drop is not None:  # kidnap: frames in [drop[0], drop[0] + drop[1]) s never arrive; VO fails across the gap
-        lost = (times >= times[0] + drop[0]) & (times < times[0] + drop[0] + drop[1])
-        idx = np.flatnonzero(~lost)
-        after_gap = np.flatnonzero(lost)[-1] + 1
-        gap_end = int(np.searchsorted(idx, after_gap))
-        steps = [None if i == after_gap else steps[i] for i in idx]  # None: a failed step
-        times, masks, g, straight = times[idx], [masks[i] for i in idx], g[idx], straight[idx]
+    if drop is not None:
+        times, masks, steps, g, straight, gap_end = drop_frames(times, masks, steps, g, straight, drop)
     n_ok = sum(1 for s in steps[1:] if s is not None and s.ok)
     paint = np.mean([m.mean() > 0.5 for m in masks])
     print(f"{out}: {len(times)} frames, {straight.mean():.0%} on straights, VO ok {n_ok}/{len(times) - 1}, "
@@ -197,17 +198,73 @@ def sim(frames: int, seed: int, conditions: str, route: str | None, out: Path | 
             e = between(g, poses)
             st = straight
             if gap_end is not None:
-                d = np.linalg.norm(e[:, :2], axis=1)
-                bad = np.flatnonzero(d[gap_end:] >= 0.5)
-                back = gap_end + (bad[-1] + 1 if len(bad) else 0)
-                travel = np.sum(np.linalg.norm(np.diff(g[gap_end:back + 1, :2], axis=0), axis=1)) if back < len(d) else np.inf
-                print(f"{label}: error {d[gap_end]:.1f} m after the gap; within 0.5 m for good after {travel:.1f} m "
+                err0, travel = recovery_travel(g, poses, gap_end)
+                print(f"{label}: error {err0:.1f} m after the gap; within 0.5 m for good after {travel:.1f} m "
                       f"of travel; {res.n_recoveries} recoveries")
                 e = e[:gap_end]  # the accuracy figures below: before the kidnap
             st = straight[:len(e)]
             print(f"{(v or 'default') + ' ' + label:>22} {np.abs(e[:, 1]).mean():8.3f} {np.abs(e[:, 2]).mean():9.4f} "
                   f"{np.abs(e[st, 2]).mean():12.4f} {np.sqrt(np.mean(e[:, 0] ** 2)):10.3f} "
                   f"{np.linalg.norm(e[:, :2], axis=1).max():8.2f} {spread[:, 1].mean():8.3f} {ms_frame:9.1f}")
+
+
+def drop_frames(times, masks, steps, g, straight, drop: tuple[float, float]):
+    """Kidnap: frames in [drop[0], drop[0] + drop[1]) s after the start never arrive; the VO step of the
+    first frame after the gap is a failed one (None). Returns the kept inputs and the index of that frame."""
+    lost = (times >= times[0] + drop[0]) & (times < times[0] + drop[0] + drop[1])
+    idx = np.flatnonzero(~lost)
+    after_gap = np.flatnonzero(lost)[-1] + 1
+    gap_end = int(np.searchsorted(idx, after_gap))
+    steps = [None if i == after_gap else steps[i] for i in idx]
+    return times[idx], [masks[i] for i in idx], steps, g[idx], straight[idx], gap_end
+
+
+def recovery_travel(g: np.ndarray, poses: np.ndarray, gap_end: int) -> tuple[float, float]:
+    """(position error right after the gap m, travel m from the gap until the error stays under 0.5 m;
+    inf when it never does)."""
+    d = np.linalg.norm(between(g, poses)[:, :2], axis=1)
+    bad = np.flatnonzero(d[gap_end:] >= 0.5)
+    back = gap_end + (bad[-1] + 1 if len(bad) else 0)
+    if back >= len(d):
+        return float(d[gap_end]), float("inf")
+    return float(d[gap_end]), float(np.sum(np.linalg.norm(np.diff(g[gap_end:back + 1, :2], axis=0), axis=1)))
+
+
+def kidnap(frames: int, seeds: list[int], starts: list[float], seconds: float, conditions: str,
+           variants: list[str], gap_dt: bool) -> None:
+    """Recovery after ``seconds`` of dropped frames, per seed and drop start: travel until the PF stays
+    within 0.5 m. ``gap_dt`` False hides the gap's length from the filter (the whole-track fallback)."""
+    from fgloc.pf.run import run_pf_kalman
+
+    print(f"{seconds:g} s of frames dropped; PF position error after the gap, travel until within 0.5 m for good"
+          f"{'' if gap_dt else ' (gap length hidden from the filter)'}")
+    print(f"{'variant':>22} {'seed':>4} {'drop at':>7} {'moved':>6} {'err after':>9} {'travel':>7} "
+          f"{'gaps':>4} {'recov':>5}")
+    for v in variants:
+        kw = dict(item.split("=", 1) for item in v.split(";")) if v else {}
+        cfg = ParticleConfig(**{k: _parse(x) for k, x in kw.items()})
+        travels = []
+        for seed in seeds:
+            out = Path(tempfile.gettempdir()) / f"bench_pf_sim_{conditions}_None_{seed}_{frames}"
+            rec, grid, warper, times0, masks0, steps0 = prepare_sim(out, frames, seed, conditions, None)
+            lane_map = read_map(rec.map_path or MAP)
+            gt = rec.groundtruth
+            g0 = gt.poses[np.clip(np.searchsorted(gt.t, times0 - 1e-6), 0, len(gt.t) - 1)]
+            for start in starts:
+                times, masks, steps, g, _, gap_end = drop_frames(times0, masks0, steps0, g0, np.zeros(len(g0), bool),
+                                                                 (start, seconds))
+                if not gap_dt:  # the filter sees a plain failed step: the times it is given hide the gap
+                    times = times.copy()
+                    times[gap_end:] -= times[gap_end] - times[gap_end - 1] - (times[1] - times[0])
+                pf = run_pf_kalman(times, masks, steps, lane_map, grid, rec.start_pose, rec.start_sigma,
+                                   warper.valid, pf_cfg=cfg, seed=seed, progress=False)
+                err0, travel = recovery_travel(g, pf.pf_poses, gap_end)
+                moved = np.linalg.norm(g[gap_end, :2] - g[gap_end - 1, :2])
+                travels.append(travel)
+                print(f"{v or 'default':>22} {seed:>4} {start:7.1f} {moved:6.1f} {err0:9.2f} {travel:7.1f} "
+                      f"{pf.n_gaps:>4} {pf.n_recoveries:>5}")
+        print(f"{v or 'default':>22} worst travel {max(travels):.1f} m, within 20 m in "
+              f"{sum(t <= 20 for t in travels)}/{len(travels)}")
 
 
 def _parse(x: str):
@@ -217,7 +274,7 @@ def _parse(x: str):
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("what", choices=["timing", "similarity", "sim"])
+    ap.add_argument("what", choices=["timing", "similarity", "sim", "kidnap"])
     ap.add_argument("--frames", type=int, default=300)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--conditions", default="realistic")
@@ -225,6 +282,10 @@ if __name__ == "__main__":
     ap.add_argument("--out", type=Path, default=None, help="sim: recording folder (reused when present)")
     ap.add_argument("--drop", type=float, nargs=2, default=None, metavar=("START_S", "SECONDS"),
                     help="sim: kidnap - frames from START_S for SECONDS never arrive")
+    ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2], help="kidnap: simulated drives")
+    ap.add_argument("--drop-at", type=float, nargs="+", default=[4.0, 8.0, 12.0], help="kidnap: gap starts, s")
+    ap.add_argument("--drop-seconds", type=float, default=3.0, help="kidnap: gap length, s")
+    ap.add_argument("--hide-gap", action="store_true", help="kidnap: do not tell the filter the gap's length")
     ap.add_argument("--variant", action="append", default=None,
                     help="sim: ParticleConfig overrides 'key=value;key=value' (repeatable; default: defaults)")
     a = ap.parse_args()
@@ -232,5 +293,7 @@ if __name__ == "__main__":
         timing()
     elif a.what == "similarity":
         similarity(a.frames)
+    elif a.what == "kidnap":
+        kidnap(a.frames, a.seeds, a.drop_at, a.drop_seconds, a.conditions, a.variant or [""], not a.hide_gap)
     else:
         sim(a.frames, a.seed, a.conditions, a.route, a.out, a.variant or [""], a.drop)

@@ -15,7 +15,7 @@ from fgloc.bev import BevGrid, BevWarper
 from fgloc.config import ParticleConfig
 from fgloc.formats.camera import read_camera
 from fgloc.formats.maps import LaneMap, Route
-from fgloc.geometry import between
+from fgloc.geometry import between, compose
 from fgloc.pf.filter import ParticleFilter, systematic_resample, two_modes, vehicle_sigmas
 from fgloc.pf.hog import HogParams, hog
 from fgloc.pf.similarity import ChamferSimilarity, HogSimilarity
@@ -205,15 +205,16 @@ def test_distance_grows_with_pose_error(track, valid, sim):
 
 
 # -- filter -------------------------------------------------------------------------------------------------
-def run_drive(pf, track, truth, valid, rng, odo_sigma=(0.02, 0.01, 0.005), skip=None):
+def run_drive(pf, track, truth, valid, rng, odo_sigma=(0.02, 0.01, 0.005), skip=None, dt=None):
     """Predict with noisy exact odometry, update with the observation; per-frame (error in the true
-    vehicle frame (3,), estimate). ``skip``: frames whose mask is blank (no paint)."""
+    vehicle frame (3,), estimate). ``skip``: frames whose mask is blank (no paint); ``dt``: passed to
+    predict (the frame interval, s)."""
     odo_sigma = np.asarray(odo_sigma)
     out = []
     for k in range(len(truth)):
         if k:
             d = between(truth[k - 1], truth[k]) + rng.standard_normal(3) * odo_sigma
-            pf.predict(d, np.diag(odo_sigma ** 2))
+            pf.predict(d, np.diag(odo_sigma ** 2), dt=dt)
         mask = np.zeros(GRID.shape, np.uint8) if skip is not None and skip[k] else observe(track, truth[k], valid, rng)
         est = pf.update(mask, valid)
         out.append((between(truth[k], est.pose), est))
@@ -253,9 +254,10 @@ def test_no_paint_frames_skip_the_update_and_the_cloud_spreads(track, valid):
 
 
 def test_kidnapped_vehicle_recovers_within_20_m(track, valid):
-    """3 s of frames dropped (9 m of driving, from the left curve to the bottom straight): the cloud is
-    left behind, the match collapses, the filter spreads particles along the route and is back within
-    0.5 m once the track tells positions apart (the stop line; a constant-radius curve cannot)."""
+    """3 s of frames dropped (9 m of driving, from the left curve to the bottom straight) and the filter
+    not told (predict without dt): the cloud is left behind, the match collapses, a challenger cloud
+    spread along the route wins and is adopted; back within 0.5 m once the track tells positions apart
+    (the stop line; a constant-radius curve cannot)."""
     rng = np.random.default_rng(4)
     truth = drive(track.routes["lap"].points, 350, s0=80.0)
     pf = ParticleFilter(ParticleConfig(**FAST), track, GRID, seed=3, valid=valid)
@@ -264,11 +266,86 @@ def test_kidnapped_vehicle_recovers_within_20_m(track, valid):
     res = run_drive(pf, track, truth[130:], valid, rng)  # frames 40..129 never arrive
     err = np.array([np.linalg.norm(e[:2]) for e, _ in res])
     assert err[0] > 5.0                       # really kidnapped
-    assert pf.n_recoveries >= 1
+    assert pf.n_recoveries == 1 and pf.n_challenges == 1
     back = int(np.argmax(err < 0.5))
-    assert err[back] < 0.5 and back <= 200    # back within 0.5 m within 200 updates = 20 m (measured 176; 73
-    #                                           with seed 4: a constant-radius curve cannot tell positions apart)
+    assert err[back] < 0.5 and back <= 120    # back within 0.5 m within 120 updates = 12 m (measured 67)
     assert np.all(err[back + 10:] < 0.5)      # and stays there
+
+
+def test_a_short_stretch_of_wrong_masks_does_not_throw_the_track_away(track, valid):
+    """20 updates (0.7 s) on the top straight whose masks show the right curve start a challenger cloud
+    (which finds the curve); it is not adopted (the masks are right again before it has matched better for
+    recovery_confirm updates) and the tracked cloud carries on."""
+    rng = np.random.default_rng(6)
+    truth = drive(track.routes["lap"].points, 100, s0=60.0)  # the top straight
+    elsewhere = drive(track.routes["lap"].points, 20, s0=30.0)  # the right curve
+    pf = ParticleFilter(ParticleConfig(**FAST), track, GRID, seed=2, valid=valid)
+    pf.init(truth[0], [0.2, 0.2, 0.05])
+    out = []
+    for k in range(100):
+        if k:
+            pf.predict(between(truth[k - 1], truth[k]) + rng.standard_normal(3) * [0.02, 0.01, 0.005],
+                       np.diag([0.02, 0.01, 0.005]) ** 2, dt=1 / 30)
+        wrong = 30 <= k < 50
+        est = pf.update(observe(track, elsewhere[k - 30] if wrong else truth[k], valid, rng), valid)
+        out.append(np.linalg.norm(between(truth[k], est.pose)[:2]))
+    assert pf.n_challenges == 1 and pf.n_recoveries == 0
+    assert max(out[75:]) < 0.3  # measured 0.13
+    assert pf._challenger is None  # dropped once the tracked cloud matched again
+
+
+def test_advance_moves_poses_along_the_route_keeping_offsets(track):
+    route = track.routes["lap"].points
+    rng = np.random.default_rng(7)
+    a = drive(route, 1, s0=10.0)[0]        # on the bottom straight
+    b = drive(route, 1, s0=30.0)[0]        # 20 m on: through the curve, 20 cm left and 0.05 rad off the route
+    off = np.array([0.0, 0.2, 0.05])
+    got = ParticleFilter(ParticleConfig(n_init=10), track, GRID)._track.advance(
+        compose(a, off)[None], np.array([20.0]), rng)[0]
+    want = compose(b, off)
+    assert np.linalg.norm(got[:2] - want[:2]) < 0.02 and abs(got[2] - want[2]) < 1e-6
+    # a pose heading against the route (no segment within 1 rad) moves straight ahead
+    back = a + [0.0, 0.0, np.pi]
+    got = ParticleFilter(ParticleConfig(n_init=10), track, GRID)._track.advance(back[None], np.array([2.0]), rng)[0]
+    assert got == pytest.approx(compose(back, [2.0, 0.0, 0.0]), abs=1e-9)
+
+
+@pytest.mark.parametrize("speedup", [1.0, 1.2])
+def test_gap_is_bridged_along_the_route_at_the_running_speed(track, valid, speedup):
+    """3 s of frames dropped on the curve, the filter told the gap's length (dt): the cloud moves on
+    along the route at the speed the odometry had (the vehicle kept it, or sped up by 20 % = 1.8 m more)
+    and the dense cloud finds the vehicle at once - no whole-track recovery."""
+    rng = np.random.default_rng(4)
+    route = track.routes["lap"].points
+    before = drive(route, 40, s0=80.0)
+    after = drive(route, 60, s0=80.0 + 39 * 0.1 + 9.1 * speedup)  # 3 m/s, frames at 1/30 s
+    pf = ParticleFilter(ParticleConfig(**FAST), track, GRID, seed=3, valid=valid)
+    pf.init(before[0], [0.2, 0.2, 0.05])
+    run_drive(pf, track, before, valid, rng, dt=1 / 30)
+    pf.predict(np.zeros(3), None, dt=3.0 + 1 / 30)  # the first frame after the gap: VO failed
+    res = [(between(after[0], pf.update(observe(track, after[0], valid, rng), valid).pose), None)]
+    res += run_drive(pf, track, after, valid, rng, dt=1 / 30)[1:]
+    err = np.array([np.linalg.norm(e[:2]) for e, _ in res])
+    assert pf.n_gaps == 1 and pf.n_recoveries == 0
+    assert np.all(err[10:] < 0.3)  # within 30 cm after 1 m of travel (measured: under 0.15 m)
+
+
+def test_a_step_measured_across_a_bridged_gap_is_not_applied_twice(track):
+    """After a 0.5 s gap bridged at the running speed (3 m/s: 1.5 m), a good VO step from before the gap
+    (dt 0.6 s, 1.8 m) moves the cloud only by the 0.1 s after the gap (0.3 m)."""
+    pf = ParticleFilter(ParticleConfig(n_init=400, n_particles=400, gap_sigma=(0.0, 0.0, 0.0), gap_speed_sigma=0.0,
+                                       motion_noise_min=(1e-6, 1e-6, 1e-6), failed_step_sigma=(1e-6, 1e-6, 1e-6)),
+                       track, GRID, seed=0)
+    start = drive(track.routes["lap"].points, 1, s0=2.0)[0]  # bottom straight, heading +x
+    pf.init(start, [1e-6, 1e-6, 1e-6])
+    small = np.diag([1e-12, 1e-12, 1e-12])
+    pf.predict([0.1, 0.0, 0.0], small, dt=1 / 30)      # 3 m/s
+    pf.predict(np.zeros(3), None, dt=0.5)              # the gap
+    assert pf.n_gaps == 1 and np.median(pf.poses[:, 0]) == pytest.approx(start[0] + 1.6, abs=1e-3)
+    pf.predict([1.8, 0.0, 0.0], small, dt=0.6)         # VO matched back across the gap
+    assert np.median(pf.poses[:, 0]) == pytest.approx(start[0] + 1.9, abs=1e-3)
+    pf.predict([0.1, 0.0, 0.0], small, dt=1 / 30)      # and the next steps apply as usual
+    assert np.median(pf.poses[:, 0]) == pytest.approx(start[0] + 2.0, abs=1e-3)
 
 
 def test_recenter_pulls_particles_to_the_back_end_estimate(track):

@@ -103,7 +103,12 @@ class ParticleFilter:
         self._bad = 0          # consecutive updates with a bad best score
         self._dense_updates = 0  # updates since the last dense cloud (init or recovery)
         self._score_ref: float | None = None  # running mean of the best score over good updates
-        self.n_recoveries = 0
+        self.n_recoveries = 0   # challenger clouds adopted
+        self.n_challenges = 0   # challenger clouds started
+        self._challenger: dict | None = None  # recovery cloud competing with the tracked one
+        self.n_gaps = 0         # gaps bridged along the routes
+        self._velocity: np.ndarray | None = None  # running vehicle-frame velocity (m/s, m/s, rad/s)
+        self._gap_dt: float | None = None  # length of the last bridged gap until a good step follows, s
         self._track = _TrackSampler(lane_map)
 
     # -- set-up ------------------------------------------------------------------------------------
@@ -124,15 +129,32 @@ class ParticleFilter:
         self.weights = np.full(len(p), 1.0 / len(p))
         self._bad = 0
         self._dense_updates = 0
+        self._challenger = None
 
     # -- motion ------------------------------------------------------------------------------------
-    def predict(self, delta, cov=None) -> None:
+    def predict(self, delta, cov=None, dt: float | None = None) -> None:
         """Move every particle by the vehicle-frame step ``delta`` (3,) with noise from ``cov`` (3, 3).
 
         ``cov`` None (a failed VO step; ``delta`` then should be zeros) uses ``failed_step_sigma``.
+        ``dt`` (s, optional): the time the step spans - a good step's own ``OdometryStep.dt``, a failed
+        one's time since the previous predict. Good steps with it keep a running velocity; a failed step
+        with ``dt >= gap_min_s`` (frames were dropped) is a gap: the cloud jumps along the routes by that
+        velocity x ``dt`` and is re-drawn dense (:meth:`_bridge_gap`). A good step that reaches back over
+        a bridged gap (VO matched across it) is not applied again: only the velocity x its time after it.
         """
         self._need_init()
         delta = np.asarray(delta, float).reshape(3)
+        if cov is None and dt is not None and dt >= self.cfg.gap_min_s and self._velocity is not None:
+            self._bridge_gap(float(dt))
+            self._gap_dt = float(dt)
+            return
+        if self._gap_dt is not None and cov is not None and dt is not None:  # the first good step after a gap
+            if dt >= self._gap_dt:  # measured from before the gap, whose motion is already applied
+                delta, cov, dt = self._velocity * (dt - self._gap_dt), None, None
+            self._gap_dt = None
+        if cov is not None and dt is not None and dt > 0:
+            v = delta / dt
+            self._velocity = v if self._velocity is None else 0.8 * self._velocity + 0.2 * v
         floor = np.diag(np.square(self.cfg.motion_noise_min))
         if cov is None:
             Q = np.diag(np.square(self.cfg.failed_step_sigma)) + floor
@@ -141,6 +163,30 @@ class ParticleFilter:
         L = np.linalg.cholesky(0.5 * (Q + Q.T))
         noise = self.rng.standard_normal((len(self.poses), 3)) @ L.T
         self.poses = compose(self.poses, delta + noise)
+        if self._challenger is not None:
+            c = self._challenger["poses"]
+            self._challenger["poses"] = compose(c, delta + self.rng.standard_normal((len(c), 3)) @ L.T)
+
+    def _bridge_gap(self, dt: float) -> None:
+        """Frames were dropped for ``dt`` s: draw ``n_init`` particles from the cloud and move each along
+        its route (constant speed over the gap, distance std ``gap_speed_sigma`` x distance plus
+        ``gap_sigma``), keeping its lateral offset and heading relative to the route. The dense cloud then
+        converges like the start cloud; the whole-track recovery stays the fallback."""
+        dist = float(self._velocity[0]) * dt
+        n = self.cfg.n_init
+        src = self.poses[systematic_resample(self.weights / self.weights.sum(), n, self.rng)]
+        sig = self.cfg.gap_sigma
+        ds = dist + self.rng.standard_normal(n) * np.hypot(self.cfg.gap_speed_sigma * abs(dist), sig[0])
+        self.poses = np.concatenate([self._track.advance(src[i:i + _CHUNK], ds[i:i + _CHUNK], self.rng)
+                                     for i in range(0, n, _CHUNK)])
+        off = self.rng.standard_normal((n, 3)) * [0.0, sig[1], sig[2]]
+        self.poses = compose(self.poses, off)
+        self.weights = np.full(n, 1.0 / n)
+        self._bad = 0
+        self._dense_updates = 0
+        self._challenger = None
+        self.n_gaps += 1
+        log.info("particle filter: %.2f s gap, cloud moved on %.1f m along the routes", dt, dist)
 
     # -- measurement -------------------------------------------------------------------------------
     def distances(self, mask: np.ndarray, poses: np.ndarray | None = None, valid: np.ndarray | None = None) -> np.ndarray:
@@ -165,6 +211,10 @@ class ParticleFilter:
         """Weight the particles by how well their map views match ``mask`` (BEV, uint8 0/255).
 
         A mask with (almost) no paint skips the update: the cloud keeps spreading with the motion noise.
+        When the match stays bad for ``recovery_patience`` updates a challenger cloud is spread along the
+        routes (:meth:`_recover`); it replaces the tracked cloud only once it has matched well while the
+        tracked one matched badly for ``recovery_confirm`` consecutive updates (a few bad masks at the
+        right place must not throw a good track away for a look-alike elsewhere).
         """
         self._need_init()
         if np.shape(mask)[:2] != self.grid.shape:
@@ -173,9 +223,7 @@ class ParticleFilter:
             return self.estimate(updated=False, best_score=float("nan"))
         d = self.distances(mask, valid=valid)
         best = float(1.0 - d.min())
-        lw = np.log(np.maximum(self.weights, 1e-300)) - (d - d.min()) / self.cfg.temperature
-        w = np.exp(lw - lw.max())
-        self.weights = w / w.sum()
+        self.weights = _reweight(self.weights, d, self.cfg.temperature)
         est = self.estimate(updated=True, best_score=best)
         # bad: far below the running mean of good updates' best scores (a relative test: each
         # similarity and each kind of mask has its own score scale); only clearly good updates move the
@@ -186,16 +234,52 @@ class ParticleFilter:
             self._score_ref = best
         elif best >= 0.9 * self._score_ref:
             self._score_ref = 0.95 * self._score_ref + 0.05 * best
-        n = len(self.poses)
         self._dense_updates += 1
-        spread = np.sqrt(np.trace(weighted_pose_stats(self.poses, self.weights)[1][:2, :2]))
-        if n > self.cfg.n_particles and (spread < self.cfg.converged_spread_m
-                                         or self._dense_updates >= self.cfg.dense_max_updates):
-            self._resample(self.cfg.n_particles)  # the dense cloud has settled: keep the best n_particles
-        elif est.n_eff < self.cfg.resample_fraction * n:
-            self._resample(n)
-        if self.cfg.recovery and self._bad >= self.cfg.recovery_patience:
+        self.poses, self.weights = self._settle(self.poses, self.weights, self._dense_updates, est.n_eff)
+        if self._challenger is not None:
+            est = self._challenge(mask, valid, best, bad, est)
+        elif self.cfg.recovery and self._bad >= self.cfg.recovery_patience:
             self._recover()
+        return est
+
+    def _settle(self, poses: np.ndarray, weights: np.ndarray, dense_updates: int, n_eff: float):
+        """Resample a weighted cloud: a dense one is cut to ``n_particles`` once it has converged (or after
+        ``dense_max_updates``), any one is resampled when its effective size drops."""
+        n = len(poses)
+        spread = np.sqrt(np.trace(weighted_pose_stats(poses, weights)[1][:2, :2]))
+        if n > self.cfg.n_particles and (spread < self.cfg.converged_spread_m
+                                         or dense_updates >= self.cfg.dense_max_updates):
+            m = self.cfg.n_particles  # the dense cloud has settled: keep the best n_particles
+        elif n_eff < self.cfg.resample_fraction * n:
+            m = n
+        else:
+            return poses, weights
+        idx = systematic_resample(weights, m, self.rng)
+        return poses[idx], np.full(m, 1.0 / m)
+
+    def _challenge(self, mask, valid, best: float, bad: bool, est: PfEstimate) -> PfEstimate:
+        """Update the challenger cloud; adopt it, drop it, or keep it for the next update."""
+        c = self._challenger
+        d = self.distances(mask, c["poses"], valid)
+        c_best = float(1.0 - d.min())
+        c["weights"] = _reweight(c["weights"], d, self.cfg.temperature)
+        c["updates"] += 1
+        n_eff = float(1.0 / np.sum(c["weights"] ** 2))
+        c["poses"], c["weights"] = self._settle(c["poses"], c["weights"], c["updates"], n_eff)
+        good = c_best > best and c_best >= self.cfg.recovery_ratio * self._score_ref
+        c["wins"] = c["wins"] + 1 if bad and good else 0
+        c["losses"] = 0 if bad else c["losses"] + 1
+        if c["wins"] >= self.cfg.recovery_confirm:
+            self.poses, self.weights = c["poses"], c["weights"]
+            self._dense_updates = c["updates"]
+            self._bad = 0
+            self._challenger = None
+            self.n_recoveries += 1
+            log.info("particle filter: recovered %d updates after spreading along the routes", c["updates"])
+            return self.estimate(updated=True, best_score=c_best)
+        if c["losses"] >= self.cfg.recovery_confirm or c["updates"] >= self.cfg.dense_max_updates:
+            self._challenger = None  # the tracked cloud matches again, or the challenger found nothing better
+            self._bad = 0
         return est
 
     def estimate(self, updated: bool = False, best_score: float = float("nan")) -> PfEstimate:
@@ -217,22 +301,25 @@ class ParticleFilter:
         return PfEstimate(mean, cov, vehicle_sigmas(mean, cov), multimodal, n_eff, updated, best_score)
 
     # -- resampling, recovery, feedback --------------------------------------------------------------
-    def _resample(self, n: int) -> None:
-        idx = systematic_resample(self.weights, n, self.rng)
-        self.poses = self.poses[idx]
-        self.weights = np.full(n, 1.0 / n)
-
     def _recover(self) -> None:
-        """Relocalise: a dense cloud, mostly spread along the whole track, the rest from the current one."""
-        n_track = int(round(self.cfg.recovery_fraction * self.cfg.n_init))
-        track = self._track.sample(n_track, self.cfg.recovery_sigma, self.rng)
-        keep = self.poses[systematic_resample(self.weights, self.cfg.n_init - len(track), self.rng)]
-        self.poses = np.concatenate([track, keep])
-        self.weights = np.full(len(self.poses), 1.0 / len(self.poses))
-        self._bad = 0
-        self._dense_updates = 0
-        self.n_recoveries += 1
-        log.info("particle filter: match stayed bad, recovering with %d particles along the track", len(track))
+        """Start a challenger: ``n_init`` particles along the routes, ``recovery_ahead_fraction`` of them
+        within ``recovery_back_m`` behind to ``recovery_ahead_m`` ahead of the estimate (the vehicle drives
+        forward; a junction splits them over its routes), the rest over the whole track."""
+        n = self.cfg.n_init
+        n_ahead = round(self.cfg.recovery_ahead_fraction * n) if self.cfg.recovery_ahead_m > 0 else 0
+        sig = self.cfg.recovery_sigma
+        parts = [self._track.sample(n - n_ahead, sig, self.rng)]
+        if n_ahead:
+            est = self.estimate().pose
+            ds = self.rng.uniform(-self.cfg.recovery_back_m, self.cfg.recovery_ahead_m, n_ahead)
+            ahead = np.concatenate([self._track.advance(np.repeat(est[None], len(c), 0), c, self.rng)
+                                    for c in np.array_split(ds, max(1, n_ahead // _CHUNK))])
+            parts.append(compose(ahead, self.rng.standard_normal((n_ahead, 3)) * [0.0, sig[0], sig[1]]))
+        poses = np.concatenate(parts)
+        self._challenger = {"poses": poses, "weights": np.full(n, 1.0 / n), "updates": 0, "wins": 0, "losses": 0}
+        self.n_challenges += 1
+        log.info("particle filter: match stayed bad, spreading a challenger cloud along the routes (%d ahead)",
+                 n_ahead)
 
     def recenter(self, pose, cov) -> None:
         """Feedback from the back end: redraw ``recenter_fraction`` of the particles (the lightest) from
@@ -255,20 +342,78 @@ class ParticleFilter:
             raise RuntimeError("ParticleFilter: call init(pose, sigma) first")
 
 
+def _reweight(weights: np.ndarray, d: np.ndarray, temperature: float) -> np.ndarray:
+    """Weights times exp(-d / temperature), normalised (in logs: no underflow)."""
+    lw = np.log(np.maximum(weights, 1e-300)) - (d - d.min()) / temperature
+    w = np.exp(lw - lw.max())
+    return w / w.sum()
+
+
 class _TrackSampler:
-    """Poses spread along the map's driveable routes (or, without routes, on its paint, any heading)."""
+    """Poses spread along the map's driveable routes (or, without routes, on its paint, any heading), and
+    poses moved along the routes (gap bridging)."""
 
     def __init__(self, lane_map: LaneMap):
         self.map = lane_map
-        segs = []
-        for r in lane_map.routes.values():
+        segs, route_of, s0, self.routes = [], [], [], []
+        for i, r in enumerate(lane_map.routes.values()):
             p = np.asarray(r.points, float)
             if r.closed:
                 p = np.vstack([p, p[:1]])
-            segs.append(np.stack([p[:-1], p[1:]], axis=1))
+            seg = np.stack([p[:-1], p[1:]], axis=1)
+            L = np.linalg.norm(seg[:, 1] - seg[:, 0], axis=1)
+            segs.append(seg)
+            route_of.append(np.full(len(seg), i))
+            s0.append(np.concatenate([[0.0], np.cumsum(L)[:-1]]))
+            self.routes.append((np.cumsum(L), bool(r.closed)))
         self.segs = np.concatenate(segs) if segs else np.zeros((0, 2, 2))
+        self.route_of = np.concatenate(route_of) if segs else np.zeros(0, int)
+        self.seg_s0 = np.concatenate(s0) if segs else np.zeros(0)
+        self.first_seg = np.cumsum([0] + [len(x) for x in segs])[:-1]
         seg_len = np.linalg.norm(self.segs[:, 1] - self.segs[:, 0], axis=1)
+        self.seg_len = np.maximum(seg_len, 1e-9)
+        self.seg_yaw = np.arctan2(*(self.segs[:, 1] - self.segs[:, 0]).T[::-1])
         self.cum = np.cumsum(seg_len)
+
+    def advance(self, poses: np.ndarray, ds: np.ndarray, rng: np.random.Generator,
+                max_dist: float = 2.0, max_angle: float = 1.0, tie_m: float = 0.3) -> np.ndarray:
+        """Move each pose (N, 3) by ``ds`` (N,) m along the route it is on, keeping its lateral offset and
+        its heading relative to the route. The route segment is the nearest one heading within
+        ``max_angle`` rad of the pose; where several routes run together (within ``tie_m``) one is drawn
+        at random, so a cloud splits over a junction. Poses on no route move straight ahead."""
+        out = compose(poses, np.column_stack([ds, np.zeros((len(ds), 2))]))
+        if len(self.segs) == 0:
+            return out
+        a, v = self.segs[:, 0], self.segs[:, 1] - self.segs[:, 0]
+        rel = poses[:, None, :2] - a[None]                                     # (N, M, 2)
+        u = np.clip(np.einsum("nmk,mk->nm", rel, v) / self.seg_len ** 2, 0.0, 1.0)
+        d = np.linalg.norm(rel - u[..., None] * v[None], axis=2)
+        d[np.abs(wrap_angle(poses[:, 2:3] - self.seg_yaw[None])) > max_angle] = np.inf
+        # the nearest segment of each route, then one of the routes within tie_m of the nearest
+        bounds = np.append(self.first_seg, len(self.segs))
+        best = np.stack([bounds[i] + d[:, bounds[i]:bounds[i + 1]].argmin(axis=1) for i in range(len(bounds) - 1)], 1)
+        dr = np.take_along_axis(d, best, axis=1)                              # (N, routes)
+        dmin = dr.min(axis=1)
+        ok = dmin <= max_dist
+        choice = np.where(dr <= dmin[:, None] + tie_m, rng.random(dr.shape), -1.0).argmax(axis=1)
+        pick = best[np.arange(len(best)), choice][ok]
+        n_idx = np.flatnonzero(ok)
+        vp, rp = v[pick], rel[n_idx, pick]
+        lat = (vp[:, 0] * rp[:, 1] - vp[:, 1] * rp[:, 0]) / self.seg_len[pick]  # left of the route, m
+        dyaw = wrap_angle(poses[n_idx, 2] - self.seg_yaw[pick])
+        route = self.route_of[pick]
+        s = self.seg_s0[pick] + u[n_idx, pick] * self.seg_len[pick] + ds[n_idx]
+        for i, (cum, closed) in enumerate(self.routes):
+            sel = route == i
+            si = np.mod(s[sel], cum[-1]) if closed else np.clip(s[sel], 0.0, cum[-1])
+            k = np.minimum(np.searchsorted(cum, si), len(cum) - 1)
+            g = self.first_seg[i] + k
+            t = (si - (cum[k] - self.seg_len[g]))[:, None] / self.seg_len[g][:, None]
+            yaw = self.seg_yaw[g]
+            xy = self.segs[g, 0] + t * (self.segs[g, 1] - self.segs[g, 0])
+            xy += lat[sel][:, None] * np.column_stack([-np.sin(yaw), np.cos(yaw)])
+            out[n_idx[sel]] = np.column_stack([xy, wrap_angle(yaw + dyaw[sel])])
+        return out
 
     def sample(self, n: int, sigma: tuple[float, float], rng: np.random.Generator) -> np.ndarray:
         if len(self.segs) == 0 or self.cum[-1] <= 0:

@@ -26,6 +26,7 @@ class PfKalmanResult:
     pf_poses: np.ndarray     # (n, 3) particle-filter estimates
     pf: list[PfEstimate]
     n_recoveries: int        # times the particle filter relocalised along the track
+    n_gaps: int = 0          # gaps (dropped frames) the particle filter bridged along the routes
 
 
 def run_pf_kalman(times: Iterable[float], masks: Iterable[np.ndarray], steps: Iterable, lane_map: LaneMap,
@@ -42,19 +43,22 @@ def run_pf_kalman(times: Iterable[float], masks: Iterable[np.ndarray], steps: It
     start_cov = np.diag(np.square(np.asarray(start_sigma, float)))
     pf.init(start_pose, start_sigma)
     ts, poses, covs, pfp, ests = [], [], [], [], []
+    t_prev = None  # time of the previous frame
     for k, (t, mask, step) in enumerate(tqdm(zip(times, masks, steps), disable=not progress, desc="pf+kalman")):
         if k == 0:
             kf.add_prior(t, start_pose, start_cov)
         elif step is not None and step.ok:
-            pf.predict(step.delta, step.cov)
+            pf.predict(step.delta, step.cov, dt=step.dt)
             kf.add_odometry(t, step.delta, step.cov)
         else:
-            pf.predict(np.zeros(3), None)
+            pf.predict(np.zeros(3), None, dt=t - t_prev)  # dt: a long one (dropped frames) is a gap
             kf.add_odometry(t, np.zeros(3), None)
         est = pf.update(mask, valid)
         if est.updated and not est.multimodal:
             kf.add_measurement(t, est.pose, est.cov + np.diag([1e-4, 1e-4, 1e-5]))  # floor: the cloud's
             # spread underestimates a map error of a few cm
         p, c = kf.estimate()
+        t_prev = t
         ts.append(t), poses.append(p), covs.append(c), pfp.append(est.pose), ests.append(est)
-    return PfKalmanResult(np.array(ts), np.array(poses), np.array(covs), np.array(pfp), ests, pf.n_recoveries)
+    return PfKalmanResult(np.array(ts), np.array(poses), np.array(covs), np.array(pfp), ests, pf.n_recoveries,
+                          pf.n_gaps)
