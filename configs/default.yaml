@@ -20,7 +20,7 @@ lanes:
   valid_erode_px: 2  # shrink the camera's valid BEV region by this, px
   open_px: 0  # morphological opening kernel (removes specks), px (0 = off)
   close_px: 0  # morphological closing kernel (fills gaps), px (0 = off)
-# Visual odometry between consecutive BEV frames: features, robust rigid fit, step covariance.
+# Visual odometry on the BEV: features, keyframes, robust rigid fit with camera tilt, step covariance.
 odometry:
   frontend: lk  # feature front end: orb (ORB + BF Hamming), gftt / fast (corners + ORB descriptors + BF Hamming), lk (GFTT corners tracked by pyramidal Lucas-Kanade); star needs opencv-contrib (absent)
   blur_sigma: 1.0  # Gaussian blur before detection (common scale), BEV px
@@ -32,7 +32,7 @@ odometry:
   orb_levels: 3  # ORB pyramid levels (the BEV is metric: scale hardly changes)
   match: crosscheck  # BF matching: cross-check or ratio test
   ratio: 0.8  # Lowe ratio for match=ratio
-  lk_window: 15  # Lucas-Kanade window, BEV px
+  lk_window: 11  # Lucas-Kanade window, BEV px
   lk_levels: 2  # Lucas-Kanade pyramid levels above the base
   valid_erode_px: 8  # keypoints kept this far inside the BEV's valid region, px
   ransac_iterations: 64  # 2-point rigid hypotheses per step
@@ -43,30 +43,31 @@ odometry:
   estimate_tilt: true  # fit each frame's camera pitch/roll vibration with the motion (needs the camera's extrinsics)
   tilt_prior_deg: 0.5  # prior std of that tilt, deg
   residual_floor_px: 0.3  # floor on the residual std used for the covariance, px
-  rel_sigma: 0.01  # extra std per metre moved (BEV scale / flat-ground error)
-  cov_scale: 1.0  # factor on the step standard deviations
+  rel_sigma_long: 0.04  # extra longitudinal std per metre of the step (motion blur, heave, pitch-vs-translation ambiguity)
+  rel_sigma_lat: 0.01  # extra lateral std per metre of the step
+  cov_scale: 2.5  # factor on the fit's standard deviations (residual model errors); with the two above calibrated on a simulated realistic lap (per-step NEES)
   max_translation: 1.5  # a step moving farther is failed (no jumps), m
-  min_motion: 0.0  # drop frames moving less than this (0 = off), m; the next step then measures from the last kept keyframe
+  min_motion: 0.0  # drop frames moving less than this (0 = off), m; the next step then spans the gap from the last kept frame
   min_rotation: 0.002  # with min_motion: also turning less than this, rad
   keyframe_distance: 1.0  # a new keyframe once the vehicle is this far from the last one, m (0 = every frame is a keyframe: frame-to-frame VO)
-  keyframe_angle: 0.2  # ... or has turned this much from it, rad
-  keyframe_min_fraction: 0.5  # ... or fewer than this fraction of its keypoints are still inliers
-  max_bridge: 3  # failed frames bridged against the last good keyframe before the reference is reset to the current frame
+  keyframe_angle: 0.2  # a new keyframe once the vehicle turned this much from it, rad
+  keyframe_min_fraction: 0.5  # a new keyframe once fewer than this fraction of its keypoints are still inliers
+  max_bridge: 3  # failed frames bridged from the last good frame before the chain restarts at the current frame
   wheel_fusion: false  # fuse the recording's odometry.csv (v, omega) by inverse covariance
-  wheel_sigma_v: 0.1  # wheel speed noise, m/s
-  wheel_sigma_omega: 0.05  # yaw-rate noise, rad/s
+  wheel_sigma_v: 0.3  # wheel speed noise (white, per sample interval), m/s
+  wheel_sigma_omega: 0.05  # yaw-rate noise (white, per sample interval), rad/s
   seed: 0  # RANSAC random seed
-# Particle-filter measurement front end: map views, HOG similarity, MCL with recovery.
+# Particle-filter measurement front end: map views, chamfer or HOG similarity, MCL with recovery.
 pf:
   n_particles: 200  # particles while tracking
-  n_init: 2000  # dense cloud at start and on recovery; the best are kept
+  n_init: 2000  # dense cloud at start, after a gap and on recovery; the best are kept
   converged_spread_m: 0.5  # cut the dense cloud to n_particles once its weighted xy spread is below, m
   dense_max_updates: 60  # cut the dense cloud after this many updates anyway
-  view_shape: [64, 128]  # rows (forward), cols (lateral) of the views and observation for HOG
-  hog_cell: 8  # HOG cell size, view pixels
+  view_shape: [32, 64]  # rows (forward), cols (lateral) of the map views and the observation they are compared with (19 x 9 cm pixels; 64x128 measured as accurate and 5x slower)
+  hog_cell: 4  # HOG cell size, view pixels (4 at 32x64 = the paper's 16x8 cells)
   hog_block: 2  # HOG block size, cells
   hog_bins: 9  # HOG unsigned orientation bins
-  similarity: hog-l2  # view-vs-mask distance
+  similarity: chamfer  # view-vs-mask distance (chamfer: measured more accurate and faster than HOG)
   temperature: 0.02  # likelihood exp(-d / temperature), d in [0, 1]
   blur_m: 0.05  # Gaussian blur of map and mask before comparing, m
   chamfer_truncate_m: 0.5  # chamfer: distance at which a miss stops costing more, m
@@ -77,12 +78,18 @@ pf:
   resample_fraction: 0.5  # resample when n_eff < this x particles
   multimodal_separation_m: 1.0  # two clusters this far apart are two modes, m
   multimodal_min_weight: 0.15  # weight each of two modes must hold
-  recovery: true  # inject particles along the routes when the match stays bad
+  recovery: true  # spread a challenger cloud along the routes when the match stays bad
   recovery_ratio: 0.7  # an update is bad when its best score (1 - distance) is below this x the running mean of good updates' best scores
-  recovery_patience: 5  # consecutive bad updates before recovery
-  recovery_fraction: 0.8  # share of the recovery cloud spread over the track
-  recovery_sigma: [0.3, 0.1]  # recovery samples around the route: lateral m, yaw rad
+  recovery_patience: 15  # consecutive bad updates before recovery
+  recovery_sigma: [0.3, 0.1]  # challenger particles around the route: lateral m, yaw rad
+  recovery_confirm: 10  # recovery: the challenger cloud replaces the tracked one after matching better for this many consecutive updates while the tracked one matches badly (dropped after as many good ones)
+  recovery_ahead_m: 40.0  # recovery: part of the challenger cloud within this far ahead of the estimate, m (0: none)
+  recovery_back_m: 5.0  # recovery: ... and this far behind it, m
+  recovery_ahead_fraction: 0.5  # recovery: share of the challenger cloud placed near the estimate
   recenter_fraction: 0.2  # share of particles redrawn from the back end's marginal
+  gap_min_s: 0.25  # a failed step this long after the previous one (frames dropped) is a gap: the cloud moves along the routes at the running speed and is re-drawn dense, s
+  gap_speed_sigma: 0.1  # gap: std of the distance travelled, share of it
+  gap_sigma: [0.5, 0.2, 0.05]  # gap: added std along the route m, across it m, of heading rad
 # The paper's Kalman fusion back end (state x, y, v, yaw, yaw rate).
 kalman:
   accel_sigma: 2.0  # process noise: forward acceleration std, m/s^2
@@ -108,6 +115,7 @@ backend:
   measurement_floor_yaw: 0.005  # smallest sigma of a pose factor, yaw, rad
   odometry_floor_xy: 0.002  # smallest sigma of one odometry step, x and y, m
   odometry_floor_yaw: 0.001  # smallest sigma of one odometry step, yaw, rad
+  nonholonomic_sigma: 0.01  # replace each VO step's sideways motion by the arc's (no side slip), with this sigma per metre travelled; null = use the VO's own sideways motion
   odometry_fallback_xy: 0.1  # sigma of a failed odometry step (constant-velocity guess), x and y, m
   odometry_fallback_yaw: 0.05  # sigma of a failed odometry step, yaw, rad
   gate_chi2: 16.27  # Mahalanobis gate on pose factors against the prediction (chi2, 3 dof; 16.27 = 99.9 %); null = no gate
@@ -141,14 +149,15 @@ mapping:
   peak_exclusion_m: 1.5  # rival peaks of the coarse search lie this far from the best, m
   icp_method: point-to-plane  # registration that verifies a candidate
   icp_max_distance: 0.25  # final ICP correspondence distance, m
+  refine_radius_m: 0.0  # refine the registration on paint this close to the keyframes, m (0 = off; 8 measured worse on the 10 fps bench)
   min_fitness: 0.6  # accept: fraction of points with a correspondence
   max_rmse: 0.06  # accept: inlier RMSE, m
   min_peak_ratio: 1.15  # accept: best coarse score over the best far-off one (a unique match, not a slide along a straight)
   max_correction_m: 6.0  # accept: correction of the odometry relative pose at most, m
   max_correction_fraction: 0.05  # ... plus this fraction of the path between
   closure_sigma: [0.05, 0.01]  # closure factor std (m, rad)
-  robust_kernel: cauchy  # m-estimator on closure factors
-  robust_param: 2.0  # kernel width on the whitened closure error, sigmas
+  robust_kernel: gnc  # closure outliers: graduated non-convexity (Geman-McClure), or LM with a fixed kernel
+  robust_param: 2.0  # cauchy / huber: kernel width on the whitened closure error, sigmas
   start_sigma: [0.01, 0.01, 0.005]  # start prior std where the recording gives none / anchor none (m, m, rad)
 # Results folders and logging.
 output:

@@ -68,9 +68,14 @@ def simulate(map: Path = typer.Argument(..., help="map folder (SPEC map.yaml, wi
 @app.command()
 def odometry(recording: Path = typer.Argument(..., help="recording folder"),
              out: Optional[Path] = OutOpt, config: Optional[Path] = ConfigOpt,
-             set_: Optional[List[str]] = SetOpt, overwrite: bool = OverwriteOpt) -> None:
+             set_: Optional[List[str]] = SetOpt, overwrite: bool = OverwriteOpt,
+             camera_file: Optional[Path] = typer.Option(None, "--camera-file", help="camera.yaml overriding the recording's"),
+             max_frames: Optional[int] = typer.Option(None, "--max-frames", help="stop after this many frames")) -> None:
     """Dead-reckon a recording with visual odometry from its start pose."""
+    from dataclasses import replace
+
     from .config import load_config
+    from .formats.camera import read_camera
     from .formats.recording import read_recording
     from .formats.trajectory import write_tum
     from .odometry import dead_reckon, drift
@@ -78,21 +83,27 @@ def odometry(recording: Path = typer.Argument(..., help="recording folder"),
 
     cfg = load_config(config, set_ or [])
     rec = read_recording(recording)
+    if camera_file is not None:
+        rec = replace(rec, camera=read_camera(camera_file))
     try:
         folder = results_folder(out, cfg.output.results_dir, name=f"odometry-{rec.name}", overwrite=overwrite)
     except ResultsExistError as e:
         _fail(str(e))
-    traj, summary = dead_reckon(rec, cfg)
+    traj, summary = dead_reckon(rec, cfg, max_frames=max_frames)
     write_tum(traj, folder / "odometry.tum", header=f"t x y z qx qy qz qw (VO dead reckoning, {rec.name})")
     summary["recording"] = str(rec.root)
+    summary["camera"] = str(camera_file) if camera_file is not None else "recording"
     if rec.groundtruth is not None and len(traj) > 1:
         try:
-            summary["drift"] = drift(traj, rec.groundtruth, lengths=(1.0, 2.0, 5.0, 10.0, 20.0))
+            gt_len = rec.groundtruth.subset(rec.groundtruth.t <= traj.t[-1]).path_length()
+            lengths = [v for v in (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0, 200.0) if v <= gt_len / 2][-3:] or [gt_len / 2]
+            summary["drift"] = drift(traj, rec.groundtruth, lengths=lengths)
         except ValueError as e:  # no overlap with the ground truth
             typer.echo(f"no drift figure: {e}")
     write_run_files(folder, cfg, summary)
     typer.echo(f"{summary['frames']} frames, {summary['failed_steps']} failed steps, "
-               f"{summary['path_length_m']:.1f} m, {summary['vo_ms_per_frame']:.2f} ms/frame VO")
+               f"{summary['path_length_m']:.1f} m, VO {summary['vo_ms_per_frame']:.2f} ms/frame "
+               f"({summary['vo_cpu_ms_per_frame']:.2f} ms CPU)")
     if "drift" in summary:
         d = summary["drift"]
         typer.echo(f"drift vs ground truth: {d['translation_pct']:.2f} % of distance, "
@@ -101,30 +112,143 @@ def odometry(recording: Path = typer.Argument(..., help="recording folder"),
     typer.echo(f"wrote {folder / 'odometry.tum'}")
 
 
+def _pipeline_input(recording, video, camera_index, camera_file, map_, start):
+    """The recording to localise: a recording folder, or a video file / live camera with a camera.yaml."""
+    from .pipeline import input_source
+    try:
+        return input_source(recording, video=video, camera_index=camera_index, camera_file=camera_file,
+                            map_path=map_, start=start)
+    except ValueError as e:
+        _fail(str(e))
+
+
 @app.command()
 def localize(recording: Optional[Path] = typer.Argument(None, help="recording folder"),
              backend: str = typer.Option("isam2", help="isam2, kalman or odometry"),
              out: Optional[Path] = OutOpt, config: Optional[Path] = ConfigOpt,
-             set_: Optional[List[str]] = SetOpt, overwrite: bool = OverwriteOpt) -> None:
-    """Localise a recording online, frame by frame."""
-    _not_built("localize", 7)
+             set_: Optional[List[str]] = SetOpt, overwrite: bool = OverwriteOpt,
+             video: Optional[Path] = typer.Option(None, "--video", help="a video file instead of a recording"),
+             camera_index: Optional[int] = typer.Option(None, "--camera", help="a live camera (OpenCV index)"),
+             camera_file: Optional[Path] = typer.Option(None, "--camera-file", help="camera.yaml (required for --video/--camera; overrides a recording's)"),
+             map_: Optional[Path] = typer.Option(None, "--map", help="map folder (default: the recording's)"),
+             start: Optional[str] = typer.Option(None, "--start", help="start pose x,y,yaw (default: the recording's)"),
+             max_frames: Optional[int] = typer.Option(None, "--max-frames", help="stop after this many frames"),
+             rerun: Optional[Path] = typer.Option(None, "--rerun", help="write a rerun .rrd recording"),
+             spawn: bool = typer.Option(False, "--spawn", help="stream to a spawned rerun viewer")) -> None:
+    """Localise a recording online, frame by frame (BEV, lanes, VO, PF, back end)."""
+    from .config import load_config
+    from .pipeline import localize_recording, print_summary
+    from .results import ResultsExistError, results_folder
+
+    if backend not in ("isam2", "kalman", "odometry"):
+        _fail(f"unknown back end {backend!r}: choose isam2, kalman or odometry")
+    cfg = load_config(config, set_ or [])
+    rec = _pipeline_input(recording, video, camera_index, camera_file, map_, start)
+    try:
+        folder = results_folder(out, cfg.output.results_dir, name=f"localize-{backend}-{rec.name}", overwrite=overwrite)
+    except ResultsExistError as e:
+        _fail(str(e))
+    logger = None
+    if rerun is not None or spawn:
+        from .viz import RerunLogger
+        logger = RerunLogger(rerun, spawn=spawn, lane_map=rec.load_map(), recording_name=rec.name)
+    try:
+        summary = localize_recording(rec, cfg, folder, backend=backend, max_frames=max_frames, rerun=logger)
+    finally:
+        if logger is not None:
+            logger.close()
+    print_summary(summary, folder)
+    if summary.get("interrupted"):
+        raise typer.Exit(130)
 
 
 @app.command()
 def smooth(recording: Path = typer.Argument(..., help="recording folder"),
            out: Optional[Path] = OutOpt, config: Optional[Path] = ConfigOpt,
-           set_: Optional[List[str]] = SetOpt, overwrite: bool = OverwriteOpt) -> None:
-    """Localise a recording offline with batch factor-graph smoothing."""
-    _not_built("smooth", 7)
+           set_: Optional[List[str]] = SetOpt, overwrite: bool = OverwriteOpt,
+           max_frames: Optional[int] = typer.Option(None, "--max-frames", help="use only this many frames")) -> None:
+    """Localise a recording offline: the same factors as online, optimised in one batch (Levenberg-Marquardt)."""
+    from .config import load_config
+    from .formats.recording import read_recording
+    from .pipeline import print_summary, smooth_recording
+    from .results import ResultsExistError, results_folder
+
+    cfg = load_config(config, set_ or [])
+    rec = read_recording(recording)
+    try:
+        folder = results_folder(out, cfg.output.results_dir, name=f"smooth-{rec.name}", overwrite=overwrite)
+    except ResultsExistError as e:
+        _fail(str(e))
+    print_summary(smooth_recording(rec, cfg, folder, max_frames=max_frames), folder)
 
 
 @app.command("build-map")
 def build_map(recordings: List[Path] = typer.Argument(..., help="recording folders"),
               out: Path = typer.Option(..., "--out", "-o", help="map folder to write"),
               config: Optional[Path] = ConfigOpt, set_: Optional[List[str]] = SetOpt,
+              anchor: str = typer.Option("start", help="start: the map frame is the recordings' start poses; "
+                                         "none: the first recording starts at the identity"),
+              resolution: Optional[float] = typer.Option(None, help="map m/px (default: mapping.resolution)"),
+              camera: Optional[Path] = typer.Option(None, help="camera.yaml to use instead of the recordings' own"),
+              max_frames: Optional[int] = typer.Option(None, "--max-frames", help="use only the first N frames"),
               overwrite: bool = OverwriteOpt) -> None:
     """Build a lane map from recorded laps, with loop closure."""
-    _not_built("build-map", 8)
+    from dataclasses import replace
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from .config import load_config
+    from .formats.camera import read_camera
+    from .formats.recording import read_recording
+    from .mapping import ANCHORS, build_map as run_build, track_recording, write_build
+    from .results import ResultsExistError, results_folder
+
+    if anchor not in ANCHORS:
+        _fail(f"--anchor must be one of {ANCHORS}, got {anchor!r}")
+    cfg = load_config(config, set_ or [])
+    if resolution is not None:
+        cfg.mapping.resolution = resolution
+    try:
+        folder = results_folder(out, overwrite=overwrite)
+    except ResultsExistError as e:
+        _fail(str(e))
+    cam = read_camera(camera) if camera is not None else None
+    tracks = []
+    for path in recordings:
+        rec = read_recording(path)
+        if cam is not None:
+            rec = replace(rec, camera=cam)
+        try:
+            tracks.append(track_recording(rec, cfg, anchor=anchor, max_frames=max_frames))
+        except ValueError as e:
+            _fail(str(e))
+    result = run_build(tracks, cfg, anchor=anchor)
+    write_build(result, folder, cfg, [str(p) for p in recordings])
+
+    r = result.report
+    console = Console(width=max(Console().width, 120))
+    table = Table(title=f"loop closures: {r['proposed']} proposed, {r['accepted']} accepted, {r['rejected']} rejected")
+    for col in ("a", "b", "path m", "fitness", "rmse m", "peak ratio", "correction m", "residual m", "result"):
+        table.add_column(col, justify="right")
+    for c in r["closures"]:
+        table.add_row(f"{c['a_recording']}@{c['a_s_m']:.1f}", f"{c['b_recording']}@{c['b_s_m']:.1f}",
+                      f"{c['b_s_m'] - c['a_s_m']:.1f}" if c["a_recording"] == c["b_recording"] else "-",
+                      f"{c['fitness']:.2f}", f"{c['rmse_m']:.3f}", f"{c['peak_ratio']:.2f}", f"{c['correction_m']:.2f}",
+                      f"{c['residual_m']:.3f}" if "residual_m" in c else "-",
+                      ("PLANTED " if c["planted"] else "") + ("accepted" if c["accepted"] else c["reason"]))
+    console.print(table)
+    for e in r["trajectory_error"]:
+        if "translation_m" in e.get("before", {}) and "translation_m" in e.get("after", {}):
+            b, a = e["before"]["translation_m"], e["after"]["translation_m"]
+            console.print(f"{e['recording']}: trajectory error vs ground truth before / after closure: median "
+                          f"{b['median']:.3f} / {a['median']:.3f} m, p95 {b['p95']:.3f} / {a['p95']:.3f} m, "
+                          f"max {b['max']:.3f} / {a['max']:.3f} m")
+    p = r["planted_false_candidate"]
+    if p is not None:
+        console.print(f"planted false candidate: {'ACCEPTED (verifier too lax!)' if p['accepted'] else 'rejected'} "
+                      f"({p['reason']})")
+    console.print(f"wrote {folder} ({r['map']['shape'][1]}x{r['map']['shape'][0]} px at {r['map']['resolution']} m/px)")
 
 
 @app.command("eval")
@@ -210,9 +334,30 @@ def eval_(estimate: Path = typer.Argument(..., help="estimated trajectory (TUM; 
 
 
 @app.command()
-def bench() -> None:
-    """Per-stage speed (ms/frame) on a fixed simulated recording, on one core."""
-    _not_built("bench", 9)
+def bench(backend: str = typer.Option("isam2", help="isam2, kalman or odometry"),
+          frames: int = typer.Option(300, help="frames of the fixed simulated recording"),
+          recording: Optional[Path] = typer.Option(None, help="benchmark this recording instead"),
+          config: Optional[Path] = ConfigOpt, set_: Optional[List[str]] = SetOpt,
+          out: Optional[Path] = typer.Option(None, "--out", "-o", help="write bench.json here")) -> None:
+    """Per-stage speed (ms/frame) of the online pipeline on a fixed simulated recording, on one core."""
+    import json
+    import os
+
+    if os.environ.get("OMP_NUM_THREADS") != "1":  # thread pools read this at import: restart pinned to one core
+        os.environ.update(OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1")
+        os.execv(sys.executable, [sys.executable, "-m", "fgloc", *sys.argv[1:]])
+    from .bench import bench_recording, print_bench, run_bench
+    from .config import load_config
+
+    cfg = load_config(config, set_ or [])
+    repo = Path(__file__).resolve().parents[1]
+    rec = recording or bench_recording(Path(cfg.output.results_dir) / "bench-recording", frames,
+                                       repo / "maps" / "rdw-practice")
+    result = run_bench(rec, cfg, backend=backend, frames=frames)
+    print_bench(result)
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "bench.json").write_text(json.dumps(result, indent=1))
 
 
 @calibrate_app.command("intrinsics")
@@ -301,9 +446,56 @@ def calibrate_bev(recording: Path = typer.Argument(..., help="recording folder")
 
 
 @app.command()
-def demo(out: Optional[Path] = OutOpt) -> None:
-    """Simulate a lap of the shipped map and run what the pipeline has on it."""
-    _not_built("demo", 3)
+def faults(recording: Path = typer.Argument(..., help="recording folder to copy with faults"),
+           out: Path = typer.Option(..., "--out", "-o", help="recording folder to write"),
+           fault: List[str] = typer.Option(..., "--fault", "-f", help="KIND[:param=value,...] (repeatable); kinds: "
+                                           "drop gap duplicate reorder black overexpose corrupt blur occluder "
+                                           "paint map-shift map-wrong pitch; where: start=FRAME | t=S | s=M, how "
+                                           "long: count=N | seconds=S | length=M"),
+           repair: bool = typer.Option(False, "--repair", help="drop frames whose timestamp does not increase "
+                                       "(what a live pipeline does) instead of writing them as they are"),
+           overwrite: bool = OverwriteOpt) -> None:
+    """Inject faults into a recording (frames symlinked where unchanged); faults.yaml says what and where."""
+    from .faults import apply_faults
+    from .results import ResultsExistError
+
+    try:
+        folder = apply_faults(recording, out, fault, timestamp_policy="repair" if repair else "keep",
+                              overwrite=overwrite)
+    except (ValueError, ResultsExistError) as e:
+        _fail(str(e))
+    typer.echo(f"wrote {folder} (see {folder / 'faults.yaml'})")
+
+
+@app.command()
+def demo(out: Optional[Path] = typer.Option(None, "--out", "-o", help="demo folder (default: results/<timestamp>-demo)"),
+         frames: Optional[int] = typer.Option(None, "--frames", help="simulate only this many frames (default: a lap)"),
+         backend: str = typer.Option("isam2", help="isam2, kalman or odometry"),
+         conditions: str = typer.Option("realistic", help="simulator preset"),
+         seed: int = typer.Option(0, help="simulator seed")) -> None:
+    """Simulate a lap of the shipped map, localise it online, score it, write figures and a rerun .rrd."""
+    from .config import load_config
+    from .formats.recording import read_recording
+    from .pipeline import localize_recording, print_summary
+    from .results import results_folder
+    from .sim import simulate
+    from .viz import RerunLogger
+
+    cfg = load_config()
+    folder = results_folder(out, cfg.output.results_dir, name="demo", overwrite=True)
+    map_path = Path(__file__).resolve().parents[1] / "maps" / "rdw-practice"
+    typer.echo(f"1/3 simulating a lap of {map_path.name} ({conditions}, seed {seed}) into {folder / 'recording'}")
+    simulate(map_path, folder / "recording", route="lap-left", conditions=conditions, seed=seed, max_frames=frames,
+             overwrite=True)
+    rec = read_recording(folder / "recording")
+    typer.echo(f"2/3 localising {len(rec)} frames online with the {backend} back end")
+    run = folder / f"localize-{backend}"
+    run.mkdir(exist_ok=True)
+    with RerunLogger(run / "demo.rrd", lane_map=rec.load_map(), recording_name="fgloc demo") as logger:
+        summary = localize_recording(rec, cfg, run, backend=backend, rerun=logger, plots=True)
+    typer.echo("3/3 scored against the simulator's ground truth")
+    print_summary(summary, run)
+    typer.echo(f"figures: {run}/trajectory.png, errors.png, error_cdf.png; rerun: rerun {run / 'demo.rrd'}")
 
 
 def run() -> None:

@@ -55,7 +55,7 @@ class LaneConfig(Section):
 
 
 class OdometryConfig(Section):
-    """Visual odometry between consecutive BEV frames: features, robust rigid fit, step covariance."""
+    """Visual odometry on the BEV: features, keyframes, robust rigid fit with camera tilt, step covariance."""
 
     frontend: Literal["orb", "gftt", "fast", "lk"] = Field(
         "lk", description="feature front end: orb (ORB + BF Hamming), gftt / fast (corners + ORB descriptors + "
@@ -81,39 +81,44 @@ class OdometryConfig(Section):
                                 "(needs the camera's extrinsics)")
     tilt_prior_deg: float = Field(0.5, gt=0, description="prior std of that tilt, deg")
     residual_floor_px: float = Field(0.3, ge=0, description="floor on the residual std used for the covariance, px")
-    rel_sigma: float = Field(0.01, ge=0, description="extra std per metre moved (BEV scale / flat-ground error)")
-    cov_scale: float = Field(1.0, gt=0, description="factor on the step standard deviations")
+    rel_sigma_long: float = Field(0.04, ge=0, description="extra longitudinal std per metre of the step (motion blur, "
+                                  "heave, pitch-vs-translation ambiguity)")
+    rel_sigma_lat: float = Field(0.01, ge=0, description="extra lateral std per metre of the step")
+    cov_scale: float = Field(2.5, gt=0, description="factor on the fit's standard deviations (residual model errors); "
+                             "with the two above calibrated on a simulated realistic lap (per-step NEES)")
     max_translation: float = Field(1.5, gt=0, description="a step moving farther is failed (no jumps), m")
     min_motion: float = Field(0.0, ge=0, description="drop frames moving less than this (0 = off), m; the next "
-                              "step then measures from the last kept keyframe")
+                              "step then spans the gap from the last kept frame")
     min_rotation: float = Field(0.002, ge=0, description="with min_motion: also turning less than this, rad")
     keyframe_distance: float = Field(1.0, ge=0, description="a new keyframe once the vehicle is this far from the "
                                      "last one, m (0 = every frame is a keyframe: frame-to-frame VO)")
-    keyframe_angle: float = Field(0.2, ge=0, description="... or has turned this much from it, rad")
-    keyframe_min_fraction: float = Field(0.5, ge=0, le=1, description="... or fewer than this fraction of its "
-                                         "keypoints are still inliers")
-    max_bridge: int = Field(3, ge=0, description="failed frames bridged against the last good keyframe before "
-                            "the reference is reset to the current frame")
+    keyframe_angle: float = Field(0.2, ge=0, description="a new keyframe once the vehicle turned this much from it, rad")
+    keyframe_min_fraction: float = Field(0.5, ge=0, le=1, description="a new keyframe once fewer than this fraction "
+                                         "of its keypoints are still inliers")
+    max_bridge: int = Field(3, ge=0, description="failed frames bridged from the last good frame before the chain "
+                            "restarts at the current frame")
     wheel_fusion: bool = Field(False, description="fuse the recording's odometry.csv (v, omega) by inverse covariance")
-    wheel_sigma_v: float = Field(0.1, gt=0, description="wheel speed noise, m/s")
-    wheel_sigma_omega: float = Field(0.05, gt=0, description="yaw-rate noise, rad/s")
+    wheel_sigma_v: float = Field(0.3, gt=0, description="wheel speed noise (white, per sample interval), m/s")
+    wheel_sigma_omega: float = Field(0.05, gt=0, description="yaw-rate noise (white, per sample interval), rad/s")
     seed: int = Field(0, description="RANSAC random seed")
 
 
 class ParticleConfig(Section):
-    """Particle-filter measurement front end: map views, HOG similarity, MCL with recovery."""
+    """Particle-filter measurement front end: map views, chamfer or HOG similarity, MCL with recovery."""
 
     n_particles: int = Field(200, gt=0, description="particles while tracking")
-    n_init: int = Field(2000, gt=0, description="dense cloud at start and on recovery; the best are kept")
+    n_init: int = Field(2000, gt=0, description="dense cloud at start, after a gap and on recovery; the best are kept")
     converged_spread_m: float = Field(
         0.5, gt=0, description="cut the dense cloud to n_particles once its weighted xy spread is below, m")
     dense_max_updates: int = Field(60, ge=1, description="cut the dense cloud after this many updates anyway")
     view_shape: tuple[int, int] = Field(
-        (64, 128), description="rows (forward), cols (lateral) of the views and observation for HOG")
-    hog_cell: int = Field(8, ge=2, description="HOG cell size, view pixels")
+        (32, 64), description="rows (forward), cols (lateral) of the map views and the observation they are compared "
+        "with (19 x 9 cm pixels; 64x128 measured as accurate and 5x slower)")
+    hog_cell: int = Field(4, ge=2, description="HOG cell size, view pixels (4 at 32x64 = the paper's 16x8 cells)")
     hog_block: int = Field(2, ge=1, description="HOG block size, cells")
     hog_bins: int = Field(9, ge=2, description="HOG unsigned orientation bins")
-    similarity: Literal["hog-l2", "hog-chi2", "chamfer"] = Field("hog-l2", description="view-vs-mask distance")
+    similarity: Literal["hog-l2", "hog-chi2", "chamfer"] = Field(
+        "chamfer", description="view-vs-mask distance (chamfer: measured more accurate and faster than HOG)")
     temperature: float = Field(0.02, gt=0, description="likelihood exp(-d / temperature), d in [0, 1]")
     blur_m: float = Field(0.05, ge=0, description="Gaussian blur of map and mask before comparing, m")
     chamfer_truncate_m: float = Field(0.5, gt=0, description="chamfer: distance at which a miss stops costing more, m")
@@ -127,15 +132,28 @@ class ParticleConfig(Section):
     resample_fraction: float = Field(0.5, gt=0, le=1, description="resample when n_eff < this x particles")
     multimodal_separation_m: float = Field(1.0, gt=0, description="two clusters this far apart are two modes, m")
     multimodal_min_weight: float = Field(0.15, gt=0, lt=0.5, description="weight each of two modes must hold")
-    recovery: bool = Field(True, description="inject particles along the routes when the match stays bad")
+    recovery: bool = Field(True, description="spread a challenger cloud along the routes when the match stays bad")
     recovery_ratio: float = Field(
         0.7, gt=0, lt=1, description="an update is bad when its best score (1 - distance) is below this x the "
         "running mean of good updates' best scores")
-    recovery_patience: int = Field(5, ge=1, description="consecutive bad updates before recovery")
-    recovery_fraction: float = Field(0.8, gt=0, le=1, description="share of the recovery cloud spread over the track")
+    recovery_patience: int = Field(15, ge=1, description="consecutive bad updates before recovery")
     recovery_sigma: tuple[float, float] = Field(
-        (0.3, 0.1), description="recovery samples around the route: lateral m, yaw rad")
+        (0.3, 0.1), description="challenger particles around the route: lateral m, yaw rad")
+    recovery_confirm: int = Field(
+        10, ge=1, description="recovery: the challenger cloud replaces the tracked one after matching better for "
+        "this many consecutive updates while the tracked one matches badly (dropped after as many good ones)")
+    recovery_ahead_m: float = Field(
+        40.0, ge=0, description="recovery: part of the challenger cloud within this far ahead of the estimate, m (0: none)")
+    recovery_back_m: float = Field(5.0, ge=0, description="recovery: ... and this far behind it, m")
+    recovery_ahead_fraction: float = Field(
+        0.5, ge=0, le=1, description="recovery: share of the challenger cloud placed near the estimate")
     recenter_fraction: float = Field(0.2, ge=0, le=1, description="share of particles redrawn from the back end's marginal")
+    gap_min_s: float = Field(
+        0.25, gt=0, description="a failed step this long after the previous one (frames dropped) is a gap: the "
+        "cloud moves along the routes at the running speed and is re-drawn dense, s")
+    gap_speed_sigma: float = Field(0.1, ge=0, description="gap: std of the distance travelled, share of it")
+    gap_sigma: tuple[float, float, float] = Field(
+        (0.5, 0.2, 0.05), description="gap: added std along the route m, across it m, of heading rad")
 
 
 class KalmanConfig(Section):
@@ -178,6 +196,9 @@ class BackendConfig(Section):
     measurement_floor_yaw: float = Field(0.005, gt=0, description="smallest sigma of a pose factor, yaw, rad")
     odometry_floor_xy: float = Field(0.002, gt=0, description="smallest sigma of one odometry step, x and y, m")
     odometry_floor_yaw: float = Field(0.001, gt=0, description="smallest sigma of one odometry step, yaw, rad")
+    nonholonomic_sigma: float | None = Field(
+        0.01, gt=0, description="replace each VO step's sideways motion by the arc's (no side slip), with this "
+                                "sigma per metre travelled; null = use the VO's own sideways motion")
     odometry_fallback_xy: float = Field(
         0.1, gt=0, description="sigma of a failed odometry step (constant-velocity guess), x and y, m")
     odometry_fallback_yaw: float = Field(0.05, gt=0, description="sigma of a failed odometry step, yaw, rad")
@@ -221,6 +242,8 @@ class MappingConfig(Section):
     icp_method: Literal["point-to-point", "point-to-plane", "kiss-icp"] = Field(
         "point-to-plane", description="registration that verifies a candidate")
     icp_max_distance: float = Field(0.25, gt=0, description="final ICP correspondence distance, m")
+    refine_radius_m: float = Field(0.0, ge=0, description="refine the registration on paint this close to the "
+                                   "keyframes, m (0 = off; 8 measured worse on the 10 fps bench)")
     min_fitness: float = Field(0.6, gt=0, le=1, description="accept: fraction of points with a correspondence")
     max_rmse: float = Field(0.06, gt=0, description="accept: inlier RMSE, m")
     min_peak_ratio: float = Field(1.15, ge=1, description="accept: best coarse score over the best far-off one "
@@ -228,8 +251,9 @@ class MappingConfig(Section):
     max_correction_m: float = Field(6.0, gt=0, description="accept: correction of the odometry relative pose at most, m")
     max_correction_fraction: float = Field(0.05, ge=0, description="... plus this fraction of the path between")
     closure_sigma: tuple[float, float] = Field((0.05, 0.01), description="closure factor std (m, rad)")
-    robust_kernel: Literal["cauchy", "huber"] = Field("cauchy", description="m-estimator on closure factors")
-    robust_param: float = Field(2.0, gt=0, description="kernel width on the whitened closure error, sigmas")
+    robust_kernel: Literal["gnc", "cauchy", "huber"] = Field(
+        "gnc", description="closure outliers: graduated non-convexity (Geman-McClure), or LM with a fixed kernel")
+    robust_param: float = Field(2.0, gt=0, description="cauchy / huber: kernel width on the whitened closure error, sigmas")
     start_sigma: tuple[float, float, float] = Field(
         (0.01, 0.01, 0.005), description="start prior std where the recording gives none / anchor none (m, m, rad)")
 

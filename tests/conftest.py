@@ -22,3 +22,13 @@ def data_path(sub: str) -> Path:
 @pytest.fixture
 def repo() -> Path:
     return REPO
+
+
+@pytest.fixture(scope="session")
+def sim_clip(tmp_path_factory) -> Path:
+    """A short simulated recording of the shipped map (realistic preset, 150 frames = 5 s), rendered
+    once per test session and shared (read-only) by the tests that need one."""
+    from fgloc.sim import simulate
+    out = tmp_path_factory.mktemp("sim") / "clip"
+    return simulate(REPO / "maps" / "rdw-practice", out, route="lap-left", conditions="realistic", seed=7,
+                    max_frames=150)

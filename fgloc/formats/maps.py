@@ -134,14 +134,20 @@ def _read_routes(path: Path) -> dict[str, Route]:
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise FormatError(path, f"not valid JSON ({e})") from None
     routes: dict[str, Route] = {}
-    for i, f in enumerate(data.get("features", []) if isinstance(data, dict) else []):
-        props = dict(f.get("properties") or {})
-        geom = f.get("geometry") or {}
+    feats = data.get("features", []) if isinstance(data, dict) else []
+    for i, f in enumerate(feats if isinstance(feats, list) else []):
+        props = f.get("properties") if isinstance(f, dict) else None
+        props = dict(props) if isinstance(props, dict) else {}
+        geom = f.get("geometry") if isinstance(f, dict) else None
+        geom = geom if isinstance(geom, dict) else {}
         name = props.pop("name", None)
         if not isinstance(name, str) or geom.get("type") != "LineString":
             raise FormatError(path, f"feature {i}: a route needs properties.name and a LineString geometry")
-        pts = np.asarray(geom.get("coordinates"), float)
-        if pts.ndim != 2 or pts.shape[0] < 2 or pts.shape[1] < 2:
+        try:
+            pts = np.asarray(geom.get("coordinates"), float)
+        except (TypeError, ValueError):
+            raise FormatError(path, f"feature {i} ({name}): coordinates must be a list of [x, y] numbers") from None
+        if pts.ndim != 2 or pts.shape[0] < 2 or pts.shape[1] < 2 or not np.all(np.isfinite(pts)):
             raise FormatError(path, f"feature {i} ({name}): needs at least 2 points")
         routes[name] = Route(name, pts[:, :2], bool(props.pop("closed", True)), props)
     if not routes:
@@ -165,7 +171,8 @@ def _read_geojson(path: Path) -> list[dict]:
         geom = f.get("geometry") if isinstance(f, dict) else None
         if not isinstance(geom, dict) or geom.get("type") not in ("LineString", "Polygon", "MultiLineString"):
             raise FormatError(path, f"feature {i}: geometry must be a LineString or Polygon")
-        kind = (f.get("properties") or {}).get("kind")
+        props = f.get("properties")
+        kind = props.get("kind") if isinstance(props, dict) else None
         if kind not in LINE_KINDS:
             raise FormatError(path, f"feature {i}: properties.kind must be one of {LINE_KINDS}, got {kind!r}")
     return feats

@@ -192,7 +192,7 @@ def read_recording(path: str | Path) -> Recording:
     ts = read_timestamps(root / require(d, "timestamps", yml, str))
     if len(source) != len(ts):
         raise FormatError(yml, f"field 'frames': {len(source)} frames but {len(ts)} timestamps")
-    gt = read_tum(root / d["groundtruth"]) if d.get("groundtruth") else None
+    gt = read_tum(root / require(d, "groundtruth", yml, str)) if d.get("groundtruth") else None
     map_path = None
     if d.get("map"):
         mp = (root / require(d, "map", yml, str)).resolve()
@@ -203,7 +203,7 @@ def read_recording(path: str | Path) -> Recording:
     start_sigma = number_list(d, "start_sigma", yml, length=3, required=False)
     if start_sigma is not None and min(start_sigma) <= 0:
         raise FormatError(yml, f"field 'start_sigma' must be positive, got {start_sigma}")
-    odo = read_odometry(root / d["odometry"]) if d.get("odometry") else None
+    odo = read_odometry(root / require(d, "odometry", yml, str)) if d.get("odometry") else None
     return Recording(root, name, camera, source, ts, gt, map_path,
                      None if start_pose is None else np.array(start_pose),
                      None if start_sigma is None else np.array(start_sigma), odo)

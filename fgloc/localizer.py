@@ -1,0 +1,190 @@
+"""The Localizer: the library's public entry point (what a car's own software embeds).
+
+Build it from a config, a camera and a map; pass it each frame with its time; get the pose with its
+covariance back. One step per line, each stage an object made once from the config::
+
+    loc = Localizer(load_config("configs/default.yaml"), read_camera("camera.yaml"), read_map("maps/x"),
+                    start_pose=[x, y, yaw], start_sigma=[0.5, 0.5, 0.1])
+    est = loc.process(frame, t)      # est.pose (x, y, yaw), est.cov (3x3), map frame
+"""
+from __future__ import annotations
+
+import time
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .bev import BevGrid, BevWarper
+from .config import PipelineConfig
+from .formats.camera import CameraModel
+from .formats.maps import LaneMap
+from .geometry import between, compose_with_cov
+from .lanes import LaneDetector
+from .odometry import OdometryStep, VisualOdometry
+from .pf import ParticleFilter, PfEstimate
+
+DEFAULT_START_SIGMA = (0.5, 0.5, 0.1)  # m, m, rad: where neither the recording nor the caller gives one
+
+
+def make_backend(cfg: PipelineConfig, kind: str | None = None):
+    """The fusion back end named by ``kind`` (default ``cfg.backend.kind``)."""
+    kind = kind or cfg.backend.kind
+    if kind == "isam2":
+        from .backend.isam import OnlineGraph
+        return OnlineGraph(cfg.backend)
+    if kind == "kalman":
+        from .backend.kalman import KalmanBackend
+        return KalmanBackend(cfg.kalman)
+    if kind == "odometry":
+        from .backend.odometry_only import OdometryOnly
+        return OdometryOnly(cfg.backend)
+    raise ValueError(f"unknown back end {kind!r}: choose isam2, kalman or odometry")
+
+
+@dataclass
+class PoseEstimate:
+    """What the localizer says about one frame (map frame)."""
+
+    t: float
+    pose: np.ndarray                 # (3,) x, y, yaw
+    cov: np.ndarray                  # (3, 3)
+    pf: PfEstimate | None = None     # the measurement front end's own estimate
+    odometry: OdometryStep | None = None
+    events: list[str] = field(default_factory=list)  # what happened this frame (faults, skips)
+
+
+class StageTimer:
+    """Per-stage wall time (s) of every frame, for ``fgloc bench``."""
+
+    def __init__(self):
+        self.samples: dict[str, list[float]] = defaultdict(list)
+        self._t = 0.0
+
+    def start(self) -> None:
+        self._t = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.samples[stage].append(now - self._t)
+        self._t = now
+
+    def mean_ms(self) -> dict[str, float]:
+        return {k: 1e3 * float(np.mean(v)) for k, v in self.samples.items()}
+
+
+class MotionFallback:
+    """The motion handed on for each frame when VO fails or a frame gap appears.
+
+    A failed step becomes a constant-velocity guess over the frame's own dt (last good VO velocity),
+    with sigmas growing with the distance guessed. VO measures its next good step from the last good
+    frame, across the failed ones; that step then replaces the guesses: the motion handed on is the
+    difference between it and the guesses already handed on (so nothing is counted twice, and a gap is
+    bridged by real measurement whenever VO can).
+    """
+
+    def __init__(self, floor_xy: float, floor_yaw: float, rel_sigma: tuple[float, float, float] = (0.3, 0.15, 0.3)):
+        self.floor = np.array([floor_xy, floor_xy, floor_yaw])
+        self.rel = np.asarray(rel_sigma, float)   # std per unit of guessed motion (forward, left, yaw)
+        self.velocity = np.zeros(3)               # last good VO motion per second, vehicle frame
+        self.pending: list[tuple[float, np.ndarray, np.ndarray]] = []  # guesses since the last good step
+        self.t: float | None = None               # time of the previous frame
+
+    def step(self, t: float, step: OdometryStep | None) -> tuple[np.ndarray, np.ndarray]:
+        dt = 0.0 if self.t is None else t - self.t
+        self.t = t
+        if step is not None and step.ok:
+            t_ref = t - step.dt                   # the frame VO measured from
+            acc, acc_cov = np.zeros(3), np.zeros((3, 3))
+            for tg, g, gcov in self.pending:
+                if tg > t_ref + 1e-6:             # guesses inside the span VO has now measured
+                    acc, acc_cov = compose_with_cov(acc, acc_cov, g, gcov)
+            self.pending = []
+            self.velocity = step.delta / max(step.dt, 1e-6)
+            if not np.any(acc):
+                return step.delta, step.cov
+            return between(acc, step.delta), step.cov + acc_cov
+        guess = self.velocity * dt
+        sigma = self.floor + self.rel * np.abs([guess[0], guess[0], guess[2]])
+        cov = np.diag(sigma ** 2)
+        self.pending.append((t, guess, cov))
+        return guess, cov
+
+
+class Localizer:
+    """The online pipeline. ``record_batch=True`` also feeds every factor into an offline
+    :class:`~fgloc.backend.batch.BatchGraph` (``self.batch``) for smoothing after the run."""
+
+    def __init__(self, config: PipelineConfig, camera: CameraModel, lane_map: LaneMap, start_pose,
+                 start_sigma=None, backend: str | None = None, seed: int = 0, record_batch: bool = False):
+        self.config = config
+        self.grid = BevGrid.from_config(config.bev)
+        self.warper = BevWarper(camera, self.grid)
+        self.lanes = LaneDetector(config.lanes)
+        self.vo = VisualOdometry(config.odometry, self.grid, camera)
+        self.pf = ParticleFilter(config.pf, lane_map, self.grid, seed=seed, valid=self.warper.valid)
+        self.backend_kind = backend or config.backend.kind
+        self.backend = make_backend(config, self.backend_kind)
+        self.batch = None
+        if record_batch:
+            from .backend.batch import BatchGraph
+            self.batch = BatchGraph(config.backend)
+        sigma = np.asarray(start_sigma if start_sigma is not None else DEFAULT_START_SIGMA, float)
+        self.pf.init(np.asarray(start_pose, float), sigma)
+        self._start = (np.asarray(start_pose, float), np.diag(sigma ** 2))
+        self._started = False
+        self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
+        self._motion = MotionFallback(config.backend.odometry_fallback_xy, config.backend.odometry_fallback_yaw)
+        self.timer = StageTimer()
+
+    def _backends(self):
+        return (self.backend,) if self.batch is None else (self.backend, self.batch)
+
+    def process(self, frame: np.ndarray, t: float) -> PoseEstimate:
+        """Localise one frame (BGR or grayscale, as the camera gives it) taken at time ``t`` (s)."""
+        self.timer.start()
+        bev = self.warper.warp(frame)                                           # undistort + warp to BEV
+        self.timer.lap("bev")
+        mask = self.lanes.mask(bev, self.warper.valid)                          # lane paint
+        self.timer.lap("lanes")
+        gray = bev if bev.ndim == 2 else cv2.cvtColor(bev, cv2.COLOR_BGR2GRAY)
+        step = self.vo.step(gray, t, self.warper.valid)                         # visual odometry step
+        self.timer.lap("vo")
+        if not self._started:                                                   # first frame: start prior
+            for b in self._backends():
+                b.add_prior(t, *self._start)
+            self._started = True
+            self._motion.t = t
+        else:                                                                   # VO step, or a guess
+            t_prev = self._motion.t
+            delta, delta_cov = self._motion.step(t, step)
+            for b in self._backends():
+                b.add_odometry(t, delta, delta_cov)
+            if step is not None and step.ok:                                    # particles move + noise
+                self.pf.predict(step.delta, step.cov, dt=step.dt)
+            else:  # the PF bridges failed steps itself (along the routes for a gap of dropped frames)
+                self.pf.predict(np.zeros(3), None, dt=t - t_prev)
+        self.timer.lap("predict")
+        prior = self.pf.estimate()                                              # cloud before this mask
+        pf_est = self.pf.update(mask, self.warper.valid)                        # HOG weights, resampling
+        self.timer.lap("pf")
+        if pf_est.updated and not pf_est.multimodal:                            # PF cloud -> pose factor
+            for b in self._backends():
+                if b is self.backend and not self._graph:
+                    b.add_measurement(t, pf_est.pose, pf_est.cov)
+                else:
+                    b.add_measurement(t, pf_est.pose, pf_est.cov, prior=(prior.pose, prior.cov))
+        pose, cov = self.backend.estimate()                                     # fused estimate
+        if self._pf_in_trouble(pf_est, cov):
+            self.pf.recenter(pose, cov)                                         # graph pulls the PF back
+        self.timer.lap("backend")
+        return PoseEstimate(t, pose, cov, pf_est, step)
+
+    def _pf_in_trouble(self, pf_est: PfEstimate, cov: np.ndarray) -> bool:
+        """Feed the back end's estimate back only when the cloud is multimodal or much wider than the
+        back end's marginal: recentring every frame would feed the PF's own information back into it."""
+        if self.config.pf.recenter_fraction <= 0:
+            return False
+        wide = np.trace(pf_est.cov[:2, :2]) > 4.0 * np.trace(cov[:2, :2]) + 0.01
+        return bool(pf_est.multimodal or wide)

@@ -1,0 +1,97 @@
+"""The Localizer API and the results folders of localize/smooth, on a short simulated recording."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from fgloc.cli import app
+from fgloc.config import load_config
+from fgloc.formats.recording import read_recording
+from fgloc.formats.trajectory import read_tum
+from fgloc.geometry import between
+from fgloc.localizer import Localizer
+from fgloc.pipeline import input_source, localize_recording
+from fgloc.results import ResultsExistError, results_folder
+
+
+def test_localizer_frame_by_frame(sim_clip):
+    """What a car's software does: build it, pass each frame, read the pose and covariance back."""
+    rec = read_recording(sim_clip)
+    loc = Localizer(load_config(), rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma)
+    errors = []
+    for frame in rec.frames():
+        est = loc.process(frame.image, frame.t)
+        assert est.pose.shape == (3,) and est.cov.shape == (3, 3)
+        assert np.all(np.isfinite(est.pose)) and np.all(np.linalg.eigvalsh(est.cov) > 0)
+        gt = rec.groundtruth.poses[np.argmin(np.abs(rec.groundtruth.t - frame.t))]
+        errors.append(between(gt, est.pose))
+    e = np.abs(np.array(errors))
+    # 5 s from a start sigma of 0.3 m: the localizer must stay on the lane
+    assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.6
+    assert np.mean(e[-60:, 1]) < 0.10          # lateral MAE over the last 2 s, m
+    assert np.mean(e[-60:, 2]) < 0.03          # heading MAE over the last 2 s, rad
+    assert set(loc.timer.samples) >= {"bev", "lanes", "vo", "pf", "backend"}
+
+
+@pytest.mark.parametrize("backend", ["odometry", "kalman", "isam2"])
+def test_localize_writes_results(sim_clip, tmp_path, backend):
+    rec = read_recording(sim_clip)
+    out = tmp_path / backend
+    out.mkdir()
+    summary = localize_recording(rec, load_config(), out, backend=backend, max_frames=60, progress=False)
+    traj = read_tum(out / "trajectory.tum")
+    assert len(traj) == 60 == summary["frames"]
+    assert traj.cov is not None and np.all(np.isfinite(traj.cov))
+    for name in ("config.yaml", "summary.json", "metrics.json", "metrics.md", "particles.npz"):
+        assert (out / name).is_file(), name
+    assert load_config(out / "config.yaml") == load_config()
+    m = json.loads((out / "summary.json").read_text())["metrics"]
+    assert m["ate"]["translation_m"]["max"] < 1.0
+
+
+def test_results_folder_refuses_overwrite(tmp_path):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "trajectory.tum").write_text("# x\n")
+    with pytest.raises(ResultsExistError, match="pass --overwrite"):
+        results_folder(out)
+    assert results_folder(out, overwrite=True) == out
+    made = results_folder(None, parent=tmp_path / "results", name="x")
+    assert made.parent == tmp_path / "results" and (tmp_path / "results" / "latest").resolve() == made.resolve()
+
+
+def test_cli_localize_and_refusal(sim_clip, tmp_path):
+    runner = CliRunner()
+    out = tmp_path / "cli"
+    res = runner.invoke(app, ["localize", str(sim_clip), "--backend", "kalman", "--out", str(out), "--max-frames", "20"])
+    assert res.exit_code == 0, res.output
+    assert len(read_tum(out / "trajectory.tum")) == 20
+    res = runner.invoke(app, ["localize", str(sim_clip), "--out", str(out), "--max-frames", "5"])
+    assert res.exit_code == 1 and "already exists" in res.output
+    res = runner.invoke(app, ["localize", str(sim_clip), "--backend", "magic", "--out", str(tmp_path / "m")])
+    assert res.exit_code == 1 and "unknown back end 'magic'" in res.output
+
+
+def test_input_source_checks(sim_clip):
+    with pytest.raises(ValueError, match="exactly one of"):
+        input_source(None)
+    with pytest.raises(ValueError, match="need --camera-file, --map and --start"):
+        input_source(None, video=sim_clip / "v.mp4")
+    rec = input_source(sim_clip, start="1,2,0.5")
+    np.testing.assert_allclose(rec.start_pose, [1, 2, 0.5])
+    with pytest.raises(ValueError, match="--start must be 'x,y,yaw'"):
+        input_source(sim_clip, start="1,2")
+
+
+def test_smooth_uses_the_same_factors_in_batch(sim_clip, tmp_path):
+    from fgloc.pipeline import smooth_recording
+    rec = read_recording(sim_clip)
+    s = smooth_recording(rec, load_config(), tmp_path, max_frames=90, progress=False)
+    smoothed, online = read_tum(tmp_path / "trajectory.tum"), read_tum(tmp_path / "online.tum")
+    assert len(smoothed) == len(online) == 90 and s["backend"] == "smooth"
+    assert smoothed.cov is not None and np.all(np.linalg.eigvalsh(smoothed.cov) > 0)
+    batch, live = s["metrics"]["ate"]["translation_m"]["rmse"], s["online_metrics"]["ate"]["translation_m"]["rmse"]
+    assert batch <= 1.1 * live + 0.01, (batch, live)  # smoothing sees the future: no worse than online
