@@ -6,6 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from conftest import oval_map
 
 from fgloc.bev import BevGrid
 from fgloc.config import OdometryConfig
@@ -352,32 +353,9 @@ def test_avoid_mask_keeps_keypoints_off_paint(texture):
 def sim_oval(tmp_path_factory):
     """120 frames (30 fps) of the simulator's realistic preset on a small oval (10 m straights, 8 m
     radius arcs), starting 3 m before the arc, with a stop line 2 m into it: straight, turning, stopped."""
-    try:
-        from fgloc.formats.maps import LaneMap, Route, write_map
-        from fgloc.mapdraw import (
-            Arc,
-            RasterGrid,
-            Straight,
-            chain,
-            line_feature,
-            offset_curve,
-            rasterize_features,
-            rasterize_road,
-        )
-        from fgloc.sim import simulate
-    except ImportError as e:
-        pytest.skip(f"simulator or map drawing not available: {e}")
-    c = chain((0.0, 0.0, 0.0), [Straight(10.0), Arc(8.0, 180), Straight(10.0), Arc(8.0, 180)])
-    feats = [line_feature(offset_curve(c, 3.0).points, "solid", 0.1),
-             line_feature(offset_curve(c, -3.0).points, "solid", 0.1),
-             line_feature(c.points, "dashed", 0.1, dash=3.0, gap=3.0)]
-    lo, hi = c.points.min(0) - 6.0, c.points.max(0) + 6.0
-    grid = RasterGrid.covering(lo[0], lo[1], hi[0], hi[1], 0.02)
-    route = Route("lap", offset_curve(c, -1.5).points, True, {"stops": [12.0]})
-    m = LaneMap(rasterize_features(feats, grid), 0.02, grid.origin, feats, None, {"lap": route},
-                rasterize_road(grid, centrelines=[(c.points, 6.6)]))
+    from fgloc.sim import simulate
     root = tmp_path_factory.mktemp("oval")
-    map_path = write_map(m, root / "map")
+    map_path = oval_map(root / "map", stop_s=12.0)
     return simulate(map_path, root / "rec", conditions="realistic", seed=2, max_frames=120, start_s=7.0,
                     stops=True, progress=False)
 

@@ -8,22 +8,13 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from conftest import oval_map, oval_track
 
 from fgloc.camera import ground_from_image, horizon_row, project_vehicle_points
 from fgloc.formats.camera import CameraModel, Extrinsics
-from fgloc.formats.maps import LaneMap, Route, read_map, write_map
+from fgloc.formats.maps import Route, read_map
 from fgloc.formats.recording import read_recording
 from fgloc.geometry import transform_points, wrap_angle
-from fgloc.mapdraw import (
-    Arc,
-    RasterGrid,
-    Straight,
-    chain,
-    line_feature,
-    offset_curve,
-    rasterize_features,
-    rasterize_road,
-)
 from fgloc.results import ResultsExistError
 from fgloc.sim import clear_world_cache, simulate
 from fgloc.sim.conditions import get_conditions
@@ -40,19 +31,6 @@ K = np.array([[350.0, 0, 320], [0, 350, 240], [0, 0, 1]])
 
 cv2.setNumThreads(1)
 
-
-def oval_map(folder: Path) -> Path:
-    """A small closed two-lane oval (10 m straights, 8 m radius, 3 m lanes) with a stop line route."""
-    c = chain((0.0, 0.0, 0.0), [Straight(10.0), Arc(8.0, 180), Straight(10.0), Arc(8.0, 180)])
-    feats = [line_feature(offset_curve(c, 3.0).points, "solid", 0.1),
-             line_feature(offset_curve(c, -3.0).points, "solid", 0.1),
-             line_feature(c.points, "dashed", 0.1, dash=3.0, gap=3.0)]
-    lo, hi = c.points.min(0) - 6.0, c.points.max(0) + 6.0
-    grid = RasterGrid.covering(lo[0], lo[1], hi[0], hi[1], 0.02)
-    route = Route("lap", offset_curve(c, -1.5).points, True, {"stops": [5.0]})
-    m = LaneMap(rasterize_features(feats, grid), 0.02, grid.origin, feats, None, {"lap": route},
-                rasterize_road(grid, centrelines=[(c.points, 6.6)]))
-    return write_map(m, folder)
 
 
 @pytest.fixture(scope="module")
@@ -138,8 +116,7 @@ def _routes():
 
 
 def oval_map_route() -> Route:
-    c = chain((0.0, 0.0, 0.0), [Straight(10.0), Arc(8.0, 180), Straight(10.0), Arc(8.0, 180)])
-    return Route("lap", offset_curve(c, -1.5).points, True, {"stops": [5.0]})
+    return oval_track().routes["lap"]
 
 
 @pytest.mark.parametrize("name, route", _routes(), ids=lambda x: x if isinstance(x, str) else "")

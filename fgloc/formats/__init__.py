@@ -33,6 +33,18 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     return data
 
 
+def load_json(path: str | Path, what: str) -> Any:
+    """Read a JSON file named by a map field (``what``), turning every failure into a FormatError."""
+    import json
+    path = Path(path)
+    if not path.is_file():
+        raise FormatError(path, f"{what} does not exist")
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise FormatError(path, f"not valid JSON ({e})") from None
+
+
 def require(data: dict, key: str, path: str | Path, kind: type | tuple = object):
     """``data[key]``, or a FormatError naming the missing or mistyped field."""
     if key not in data or data[key] is None:

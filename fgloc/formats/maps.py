@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import yaml
 
-from . import FormatError, load_yaml, number_list, require
+from . import FormatError, load_json, load_yaml, number_list, require
 
 LINE_KINDS = ("solid", "dashed", "stop", "crossing", "other")
 
@@ -127,12 +127,7 @@ def _read_road(yml: Path, name: str, shape: tuple[int, ...]) -> np.ndarray:
 
 def _read_routes(path: Path) -> dict[str, Route]:
     """``routes.geojson``: a FeatureCollection of LineStrings with properties {name, closed, ...}."""
-    if not path.is_file():
-        raise FormatError(path, "routes file named by field 'routes' of map.yaml does not exist")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise FormatError(path, f"not valid JSON ({e})") from None
+    data = load_json(path, "routes file named by field 'routes' of map.yaml")
     routes: dict[str, Route] = {}
     feats = data.get("features", []) if isinstance(data, dict) else []
     for i, f in enumerate(feats if isinstance(feats, list) else []):
@@ -156,12 +151,7 @@ def _read_routes(path: Path) -> dict[str, Route]:
 
 
 def _read_geojson(path: Path) -> list[dict]:
-    if not path.is_file():
-        raise FormatError(path, "vector layer named by field 'vector' of map.yaml does not exist")
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise FormatError(path, f"not valid JSON ({e})") from None
+    data = load_json(path, "vector layer named by field 'vector' of map.yaml")
     if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
         raise FormatError(path, "must be a GeoJSON FeatureCollection")
     feats = data.get("features")
