@@ -10,8 +10,8 @@ covariance back. One step per line, each stage an object made once from the conf
 from __future__ import annotations
 
 import time
-from collections import defaultdict
-from dataclasses import dataclass, field
+from collections import defaultdict, deque
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -53,13 +53,14 @@ class PoseEstimate:
     pf: PfEstimate | None = None     # the measurement front end's own estimate
     odometry: OdometryStep | None = None
     events: list[str] = field(default_factory=list)  # what happened this frame (faults, skips)
+    dropped: bool = False            # the frame was not used (its time does not advance): nothing to write
 
 
 class StageTimer:
-    """Per-stage wall time (s) of every frame, for ``fgloc bench``."""
+    """Per-stage wall time (s) of the last ``keep`` frames, for ``fgloc bench`` (bounded: a car runs for hours)."""
 
-    def __init__(self):
-        self.samples: dict[str, list[float]] = defaultdict(list)
+    def __init__(self, keep: int = 10_000):
+        self.samples: dict[str, deque[float]] = defaultdict(lambda: deque(maxlen=keep))
         self._t = 0.0
 
     def start(self) -> None:
@@ -134,6 +135,7 @@ class Localizer:
         self.pf.init(np.asarray(start_pose, float), sigma)
         self._start = (np.asarray(start_pose, float), np.diag(sigma ** 2))
         self._started = False
+        self._last: PoseEstimate | None = None
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
         self._motion = MotionFallback(config.backend.odometry_fallback_xy, config.backend.odometry_fallback_yaw)
         self.timer = StageTimer()
@@ -143,6 +145,8 @@ class Localizer:
 
     def process(self, frame: np.ndarray, t: float) -> PoseEstimate:
         """Localise one frame (BGR or grayscale, as the camera gives it) taken at time ``t`` (s)."""
+        if self._last is not None and t <= self._last.t:                        # a live stream's bad stamp
+            return replace(self._last, events=[f"timestamp {t} does not advance: frame dropped"], dropped=True)
         self.timer.start()
         bev = self.warper.warp(frame)                                           # undistort + warp to BEV
         self.timer.lap("bev")
@@ -179,7 +183,8 @@ class Localizer:
         if self._pf_in_trouble(pf_est, cov):
             self.pf.recenter(pose, cov)                                         # graph pulls the PF back
         self.timer.lap("backend")
-        return PoseEstimate(t, pose, cov, pf_est, step)
+        self._last = PoseEstimate(t, pose, cov, pf_est, step)
+        return self._last
 
     def _pf_in_trouble(self, pf_est: PfEstimate, cov: np.ndarray) -> bool:
         """Feed the back end's estimate back only when the cloud is multimodal or much wider than the

@@ -87,7 +87,7 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
     write_run_files(out, cfg)
     n_total = len(rec) if max_frames is None else min(max_frames, len(rec))
     stats = {"frames": 0, "skipped_frames": [], "vo_failed": 0, "pf_skipped": 0, "multimodal": 0,
-             "non_finite": 0, "interrupted": False}
+             "non_finite": 0, "frame_errors": 0, "dropped": 0, "interrupted": False}
     snapshots, next_snap = [], -math.inf
     t_start = time.perf_counter()
     online = "online" if smooth else "trajectory"
@@ -96,7 +96,16 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
         try:
             for frame in tqdm(rec.frames(0, n_total), total=n_total, disable=not progress, unit="frame",
                               desc=f"localize {rec.name}"):
-                est = loc.process(frame.image, frame.t)
+                try:
+                    est = loc.process(frame.image, frame.t)
+                except Exception:  # one bad frame must not lose the run: logged, counted, skipped
+                    log.exception("frame %d (t=%.6f): the pipeline failed on it; skipped", frame.index, frame.t)
+                    stats["frame_errors"] += 1
+                    continue
+                if est.dropped:
+                    log.warning("frame %d: %s", frame.index, "; ".join(est.events))
+                    stats["dropped"] += 1
+                    continue
                 if not (np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.cov))):
                     stats["non_finite"] += 1
                     log.error("frame %d: non-finite estimate, not written", frame.index)

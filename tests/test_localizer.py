@@ -95,3 +95,14 @@ def test_smooth_uses_the_same_factors_in_batch(sim_clip, tmp_path):
     assert smoothed.cov is not None and np.all(np.linalg.eigvalsh(smoothed.cov) > 0)
     batch, live = s["metrics"]["ate"]["translation_m"]["rmse"], s["online_metrics"]["ate"]["translation_m"]["rmse"]
     assert batch <= 1.1 * live + 0.01, (batch, live)  # smoothing sees the future: no worse than online
+
+
+def test_stale_timestamp_is_dropped_not_fused(sim_clip):
+    rec = read_recording(sim_clip)
+    loc = Localizer(load_config(), rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma)
+    f0, f1 = rec[0], rec[1]
+    first = loc.process(f0.image, f0.t)
+    again = loc.process(f1.image, f0.t)  # a live stream repeating a stamp
+    assert again.dropped and "does not advance" in again.events[0]
+    np.testing.assert_array_equal(again.pose, first.pose)
+    assert not loc.process(f1.image, f1.t).dropped
