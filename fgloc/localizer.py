@@ -18,6 +18,7 @@ import numpy as np
 
 from .bev import BevGrid, BevWarper
 from .config import PipelineConfig
+from .faults import FrameMonitor
 from .formats.camera import CameraModel
 from .formats.maps import LaneMap
 from .geometry import between, compose_with_cov
@@ -136,6 +137,7 @@ class Localizer:
         self._start = (np.asarray(start_pose, float), np.diag(sigma ** 2))
         self._started = False
         self._last: PoseEstimate | None = None
+        self.monitor = FrameMonitor()  # time gaps and black / overexposed / blurred / occluded frames
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
         self._motion = MotionFallback(config.backend.odometry_fallback_xy, config.backend.odometry_fallback_yaw)
         self.timer = StageTimer()
@@ -148,6 +150,9 @@ class Localizer:
         if self._last is not None and t <= self._last.t:                        # a live stream's bad stamp
             return replace(self._last, events=[f"timestamp {t} does not advance: frame dropped"], dropped=True)
         self.timer.start()
+        check = self.monitor.check(frame, t)                                    # frame and time faults
+        if self._started and not check.use_image:                               # blind: motion guess only
+            return self._blind(t, list(check.events))
         bev = self.warper.warp(frame)                                           # undistort + warp to BEV
         self.timer.lap("bev")
         mask = self.lanes.mask(bev, self.warper.valid)                          # lane paint
@@ -160,15 +165,8 @@ class Localizer:
                 b.add_prior(t, *self._start)
             self._started = True
             self._motion.t = t
-        else:                                                                   # VO step, or a guess
-            t_prev = self._motion.t
-            delta, delta_cov = self._motion.step(t, step)
-            for b in self._backends():
-                b.add_odometry(t, delta, delta_cov)
-            if step is not None and step.ok:                                    # particles move + noise
-                self.pf.predict(step.delta, step.cov, dt=step.dt)
-            else:  # the PF bridges failed steps itself (along the routes for a gap of dropped frames)
-                self.pf.predict(np.zeros(3), None, dt=t - t_prev)
+        else:
+            self._move(t, step)                                                 # VO step, or a guess
         self.timer.lap("predict")
         prior = self.pf.estimate()                                              # cloud before this mask
         pf_est = self.pf.update(mask, self.warper.valid)                        # HOG weights, resampling
@@ -183,8 +181,30 @@ class Localizer:
         if self._pf_in_trouble(pf_est, cov):
             self.pf.recenter(pose, cov)                                         # graph pulls the PF back
         self.timer.lap("backend")
-        self._last = PoseEstimate(t, pose, cov, pf_est, step)
+        self._last = PoseEstimate(t, pose, cov, pf_est, step, list(check.events))
         return self._last
+
+    def _blind(self, t: float, events: list[str]) -> PoseEstimate:
+        """An unusable image: no VO step and no PF update; the motion guess moves every back end and the
+        particles (as for a failed VO step), so the reported covariance grows while blind."""
+        self._move(t, None)
+        pose, cov = self.backend.estimate()
+        self._last = PoseEstimate(t, pose, cov, None, None, events)
+        return self._last
+
+    def _move(self, t: float, step: OdometryStep | None) -> None:
+        """Move the back ends and the particles by the VO step, or by the motion guess when it failed.
+        A gap of dropped frames (at least ``pf.gap_min_s``) the particle filter bridges itself, along the
+        map's routes."""
+        t_prev = self._motion.t
+        delta, delta_cov = self._motion.step(t, step)
+        for b in self._backends():
+            b.add_odometry(t, delta, delta_cov)
+        ok = step is not None and step.ok
+        if not ok and t - t_prev >= self.config.pf.gap_min_s:
+            self.pf.predict(np.zeros(3), None, dt=t - t_prev)
+        else:
+            self.pf.predict(delta, delta_cov, dt=step.dt if ok else t - t_prev)
 
     def _pf_in_trouble(self, pf_est: PfEstimate, cov: np.ndarray) -> bool:
         """Feed the back end's estimate back only when the cloud is multimodal or much wider than the
