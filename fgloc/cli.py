@@ -351,7 +351,7 @@ def bench(backend: str = typer.Option("isam2", help="isam2, kalman or odometry")
 
     cfg = load_config(config, set_ or [])
     repo = Path(__file__).resolve().parents[1]
-    rec = recording or bench_recording(Path(cfg.output.results_dir) / "bench-recording", frames,
+    rec = recording or bench_recording(Path(cfg.output.results_dir) / f"bench-recording-{frames}", frames,
                                        repo / "maps" / "rdw-practice")
     result = run_bench(rec, cfg, backend=backend, frames=frames)
     print_bench(result)
