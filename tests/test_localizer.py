@@ -106,3 +106,24 @@ def test_stale_timestamp_is_dropped_not_fused(sim_clip):
     assert again.dropped and "does not advance" in again.events[0]
     np.testing.assert_array_equal(again.pose, first.pose)
     assert not loc.process(f1.image, f1.t).dropped
+
+
+def test_localize_a_video_file(sim_clip, tmp_path):
+    """`fgloc localize --video PATH --camera-file --map --start`: a plain video plus a camera.yaml."""
+    import cv2
+    rec = read_recording(sim_clip)
+    video = tmp_path / "drive.avi"
+    vw = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 30, (rec.camera.width, rec.camera.height))
+    for f in rec.frames(0, 40):
+        vw.write(f.image)
+    vw.release()
+    start = ",".join(f"{v:.6f}" for v in rec.start_pose)
+    out = tmp_path / "run"
+    res = CliRunner().invoke(app, ["localize", "--video", str(video), "--camera-file", str(sim_clip / "camera.yaml"),
+                                   "--map", str(rec.map_path), "--start", start, "--backend", "kalman", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    traj = read_tum(out / "trajectory.tum")
+    assert len(traj) == 40
+    np.testing.assert_allclose(np.diff(traj.t), 1 / 30, atol=1e-4)  # stamped from the video's frame rate
+    end = rec.groundtruth.poses[39]
+    assert np.hypot(*(traj.poses[-1, :2] - end[:2])) < 0.5  # same drive, same place (m)
