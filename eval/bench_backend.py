@@ -47,6 +47,18 @@ REPO = Path(__file__).resolve().parents[1]
 FPS, SPEED = 30.0, 3.0
 
 
+
+def error_rows(table, res: dict, first: str, worst: str):
+    """Fill ``table`` with one row per variant: mean lateral MAE, longitudinal RMSE, yaw MAE, worst lateral."""
+    for col in (first, "lat MAE cm", "lon RMSE cm", "yaw MAE mrad", worst):
+        table.add_column(col, justify="right" if col != first else "left")
+    for name, rs in res.items():
+        table.add_row(name, f"{100 * np.mean([r['lat_mae_m'] for r in rs]):.2f}",
+                      f"{100 * np.mean([r['lon_rmse_m'] for r in rs]):.1f}",
+                      f"{1e3 * np.mean([r['yaw_mae_rad'] for r in rs]):.2f}",
+                      f"{100 * np.max([r['lat_mae_m'] for r in rs]):.2f}")
+    return table
+
 def stadium(laps: float, straight=20.0, radius=6.0) -> np.ndarray:
     """Ground-truth poses of a stadium loop driven counter-clockwise, one per frame."""
     step = SPEED / FPS
@@ -174,14 +186,7 @@ def accuracy_table(laps: float, seeds: list[int]) -> Table:
     table = Table(title=f"pose-factor variants, online ({d.online_solver} {d.window:g} {d.window_unit}, "
                         f"keyframes {d.keyframes}) unless batch; mean over "
                         f"seeds {seeds[0]}..{seeds[-1]}, {len(gt)} frames each")
-    for col in ("variant", "lat MAE cm", "lon RMSE cm", "yaw MAE mrad", "worst-seed lat MAE cm"):
-        table.add_column(col, justify="right" if col != "variant" else "left")
-    for name, rs in res.items():
-        table.add_row(name, f"{100 * np.mean([r['lat_mae_m'] for r in rs]):.2f}",
-                      f"{100 * np.mean([r['lon_rmse_m'] for r in rs]):.1f}",
-                      f"{1e3 * np.mean([r['yaw_mae_rad'] for r in rs]):.2f}",
-                      f"{100 * np.max([r['lat_mae_m'] for r in rs]):.2f}")
-    return table
+    return error_rows(table, res, "variant", "worst-seed lat MAE cm")
 
 
 def front_end_log(rec_dir: Path, cfg: PipelineConfig) -> tuple[dict, np.ndarray, np.ndarray]:
@@ -271,14 +276,7 @@ def sim_table(n: int, frames: int | None) -> Table:
                         f"{'' if frames is None else f', {frames} frames each'} (mean over recordings); iSAM2 update "
                         f"cpu mean {np.mean([x['cpu_mean_ms'] for x in lat]):.2f} ms, "
                         f"worst {np.max([x['cpu_max_ms'] for x in lat]):.2f} ms")
-    for col in ("back end", "lat MAE cm", "lon RMSE cm", "yaw MAE mrad", "worst lat MAE cm"):
-        table.add_column(col, justify="right" if col != "back end" else "left")
-    for name, rs in res.items():
-        table.add_row(name, f"{100 * np.mean([r['lat_mae_m'] for r in rs]):.2f}",
-                      f"{100 * np.mean([r['lon_rmse_m'] for r in rs]):.1f}",
-                      f"{1e3 * np.mean([r['yaw_mae_rad'] for r in rs]):.2f}",
-                      f"{100 * np.max([r['lat_mae_m'] for r in rs]):.2f}")
-    return table
+    return error_rows(table, res, "back end", "worst lat MAE cm")
 
 
 def main() -> None:
