@@ -97,6 +97,8 @@ kalman:
   pose_sigma: [0.02, 0.02, 0.01]  # process noise on the pose per second (x m, y m, yaw rad)
   init_speed_sigma: 3.0  # prior std of the speed, m/s
   init_yaw_rate_sigma: 1.0  # prior std of the yaw rate, rad/s
+  gate_chi2: 16.27  # innovation gate on PF pose measurements (chi2, 3 dof; 16.27 = 99.9 %); null = none (the paper's filter)
+  gate_reset_after: 30  # after this many gated measurements in a row, accept again (the filter, not the PF, is taken to be lost)
 # Fusion back end: factor graph (iSAM2 online, Levenberg-Marquardt offline) or a baseline.
 backend:
   kind: isam2  # fusion back end

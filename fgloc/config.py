@@ -165,6 +165,11 @@ class KalmanConfig(Section):
         (0.02, 0.02, 0.01), description="process noise on the pose per second (x m, y m, yaw rad)")
     init_speed_sigma: float = Field(3.0, gt=0, description="prior std of the speed, m/s")
     init_yaw_rate_sigma: float = Field(1.0, gt=0, description="prior std of the yaw rate, rad/s")
+    gate_chi2: Optional[float] = Field(
+        16.27, gt=0, description="innovation gate on PF pose measurements (chi2, 3 dof; 16.27 = 99.9 %); null = none "
+                                 "(the paper's filter)")
+    gate_reset_after: int = Field(30, ge=1, description="after this many gated measurements in a row, accept again "
+                                                        "(the filter, not the PF, is taken to be lost)")
 
 
 class BackendConfig(Section):

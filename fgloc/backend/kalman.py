@@ -23,6 +23,8 @@ class KalmanBackend:
         self.P: np.ndarray | None = None   # (5, 5)
         self.t: float | None = None
         self._t_odom: float | None = None  # start time of the next odometry interval
+        self._gated = 0                    # PF measurements rejected in a row by the innovation gate
+        self.n_gated = 0
 
     def add_prior(self, t: float, pose, cov) -> None:
         """(Re)start at ``pose`` (3,) with covariance ``cov`` (3, 3); speed and yaw rate unknown."""
@@ -96,7 +98,16 @@ class KalmanBackend:
         pose = np.asarray(pose, float).reshape(3)
         r = pose - self.x[_POSE]
         r[2] = wrap_angle(r[2])
-        self._correct(H, r, np.asarray(cov, float).reshape(3, 3))
+        R = np.asarray(cov, float).reshape(3, 3)
+        gate = self.cfg.gate_chi2
+        if gate is not None and self._gated < self.cfg.gate_reset_after:
+            S = H @ self.P @ H.T + R
+            if float(r @ np.linalg.solve(S, r)) > gate:  # a PF jump to a look-alike place: not fused
+                self._gated += 1
+                self.n_gated += 1
+                return
+        self._gated = 0
+        self._correct(H, r, R)
 
     def estimate(self) -> tuple[np.ndarray, np.ndarray]:
         """(pose (3,), cov (3, 3)) at the latest time, map frame."""
