@@ -31,6 +31,7 @@ pf:
   recovery_sigma: [0.03, 0.1]
 kalman:
   accel_sigma: 0.2
+  gate_chi2: null      # the paper's filter: with this config's tight pose sigmas the gate rejected good fixes
   pose_sigma: [0.002, 0.002, 0.01]
   init_speed_sigma: 0.3
 backend:
