@@ -26,10 +26,6 @@ def _fail(msg: str, code: int = 1) -> None:
     raise typer.Exit(code)
 
 
-def _not_built(what: str, issue: int) -> None:
-    _fail(f"'{what}' is not built yet (issue {issue})", code=2)
-
-
 @app.callback()
 def main(verbose: bool = typer.Option(False, "--verbose", "-v", help="debug logging")) -> None:
     logging.basicConfig(level=logging.DEBUG if verbose else logging.WARNING,

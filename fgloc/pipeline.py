@@ -138,10 +138,9 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
                   header=f"fgloc smooth {rec.name} (batch Levenberg-Marquardt over {loc.batch.n_keys} keys)")
         summary.update(backend="smooth", smooth_seconds=time.perf_counter() - t0)
     if rec.groundtruth is not None and stats["frames"] > 1:
-        summary["metrics"] = evaluate_into(out, rec, lane_map, eval_kw, plots=plots)
-        if smooth:
+        if smooth:  # scored first, so that the metrics.* files left describe the smoothed trajectory
             summary["online_metrics"] = evaluate_into(out, rec, lane_map, eval_kw, name="online")
-            evaluate_into(out, rec, lane_map, eval_kw)  # metrics.* files describe the smoothed trajectory
+        summary["metrics"] = evaluate_into(out, rec, lane_map, eval_kw, plots=plots)
     if hasattr(loc.backend, "latency_ms") and loc.backend.latency_ms:
         lat = np.array(loc.backend.latency_ms)
         summary["backend_latency_ms"] = {"mean": float(lat.mean()), "max": float(lat.max())}

@@ -94,12 +94,7 @@ def read_map(path: str | Path) -> LaneMap:
     negate = d.get("negate", 0)
     if negate not in (0, 1):
         raise FormatError(yml, f"field 'negate' must be 0 or 1, got {negate!r}")
-    img_path = yml.parent / image_name
-    if not img_path.is_file():
-        raise FormatError(yml, f"field 'image': map image {img_path} does not exist")
-    img = cv2.imread(str(img_path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise FormatError(img_path, "cannot be read as an image (field 'image' of map.yaml)")
+    img = _read_gray(yml, "image", image_name, "map image")
     if negate:
         img = 255 - img
     features: list[dict] = []
@@ -111,14 +106,21 @@ def read_map(path: str | Path) -> LaneMap:
     return LaneMap(img, float(res), (origin[0], origin[1]), features, yml.parent, routes, road)
 
 
-def _read_road(yml: Path, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    """Optional road-surface raster (fgloc extension): 8-bit grayscale on the lane raster's grid."""
+def _read_gray(yml: Path, field: str, name: str, what: str) -> np.ndarray:
+    """The 8-bit grayscale raster named by ``field`` of map.yaml, or a FormatError naming file and field."""
     path = yml.parent / name
     if not path.is_file():
-        raise FormatError(yml, f"field 'road': road image {path} does not exist")
-    road = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if road is None:
-        raise FormatError(path, "cannot be read as an image (field 'road' of map.yaml)")
+        raise FormatError(yml, f"field '{field}': {what} {path} does not exist")
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise FormatError(path, f"cannot be read as an image (field '{field}' of map.yaml)")
+    return img
+
+
+def _read_road(yml: Path, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """Optional road-surface raster (fgloc extension): 8-bit grayscale on the lane raster's grid."""
+    road = _read_gray(yml, "road", name, "road image")
+    path = yml.parent / name
     if road.shape != shape:
         raise FormatError(yml, f"field 'road': {path.name} is {road.shape[1]}x{road.shape[0]} px but the "
                                f"lane image is {shape[1]}x{shape[0]}; they must share one grid")
