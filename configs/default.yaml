@@ -16,6 +16,7 @@ lanes:
   adaptive_percentile: 50.0  # percentile of v over the ROI taken as the road brightness (paint must cover less than the rest)
   adaptive_gain: [0.4, 1.6]  # clamp of the threshold scale factor
   adaptive_noise_k: 4.0  # keep the v threshold this many road-noise standard deviations (from the inter-quartile range) above the road (0 = off)
+  shading_window_px: 60  # divide out the illumination (shadows) before thresholding: brightness relative to the local bare road (grey opening) over a window of this size, BEV px; wider than the widest paint and its gaps (zebra stripes), about 1.2 m (0 = off)
   roi: [0.0, 1.0, 0.0, 1.0]  # BEV region used, fractions of the raster: top, bottom, left, right
   valid_erode_px: 2  # shrink the camera's valid BEV region by this, px
   open_px: 0  # morphological opening kernel (removes specks), px (0 = off)
@@ -115,6 +116,8 @@ backend:
   decorrelate_max_sigma_ratio: 10.0  # decorrelated pose factors (prior cloud given): largest sigma, as a multiple of the posterior's, in directions the mask did not inform
   measurement_floor_xy: 0.02  # smallest sigma of a pose factor, x and y, m
   measurement_floor_yaw: 0.005  # smallest sigma of a pose factor, yaw, rad
+  map_sigma_xy: 0.03  # accuracy of the map itself (a drawn or built map: a few cm; 0 for a map exact by construction), x and y, m: added to every reported covariance, whatever the back end, because a map error is shared by all frames nearby and does not average out
+  map_sigma_yaw: 0.003  # accuracy of the map's line directions, rad (see map_sigma_xy)
   odometry_floor_xy: 0.002  # smallest sigma of one odometry step, x and y, m
   odometry_floor_yaw: 0.001  # smallest sigma of one odometry step, yaw, rad
   nonholonomic_sigma: 0.01  # replace each VO step's sideways motion by the arc's (no side slip), with this sigma per metre travelled; null = use the VO's own sideways motion

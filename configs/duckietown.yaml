@@ -14,6 +14,7 @@ bev:
   resolution: 0.002
 lanes:
   preset: duckietown
+  shading_window_px: 0  # evenly lit hall; at 2 mm/px a 1.2 m window would be 600 px (the whole BEV)
 odometry:
   frontend: orb      # fgloc odometry on the real floor: after 15 s ORB has turned 183 deg (GT 179), lk 228
   max_translation: 0.15

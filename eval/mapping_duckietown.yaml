@@ -3,7 +3,7 @@
 #       --config eval/mapping_duckietown.yaml --camera configs/cameras/duckietown-autobot04.yaml
 # Every length of the mapping section is the kart default scaled to the robot (about 1/10).
 bev: {x_min: 0.1, x_max: 0.6, y_max: 0.25, resolution: 0.002}
-lanes: {preset: duckietown}
+lanes: {preset: duckietown, shading_window_px: 0}  # evenly lit hall (see configs/duckietown.yaml)
 mapping:
   resolution: 0.005
   frame_step: 2

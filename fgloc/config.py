@@ -47,6 +47,10 @@ class LaneConfig(Section):
     adaptive_gain: tuple[float, float] = Field((0.4, 1.6), description="clamp of the threshold scale factor")
     adaptive_noise_k: float = Field(4.0, ge=0, description="keep the v threshold this many road-noise standard "
                                     "deviations (from the inter-quartile range) above the road (0 = off)")
+    shading_window_px: int = Field(
+        60, ge=0, description="divide out the illumination (shadows) before thresholding: brightness relative to "
+        "the local bare road (grey opening) over a window of this size, BEV px; wider than the widest paint "
+        "and its gaps (zebra stripes), about 1.2 m (0 = off)")
     roi: tuple[float, float, float, float] = Field(
         (0.0, 1.0, 0.0, 1.0), description="BEV region used, fractions of the raster: top, bottom, left, right")
     valid_erode_px: int = Field(2, ge=0, description="shrink the camera's valid BEV region by this, px")
@@ -199,6 +203,11 @@ class BackendConfig(Section):
                                 "the posterior's, in directions the mask did not inform")
     measurement_floor_xy: float = Field(0.02, gt=0, description="smallest sigma of a pose factor, x and y, m")
     measurement_floor_yaw: float = Field(0.005, gt=0, description="smallest sigma of a pose factor, yaw, rad")
+    map_sigma_xy: float = Field(
+        0.03, ge=0, description="accuracy of the map itself (a drawn or built map: a few cm; 0 for a map exact by "
+        "construction), x and y, m: added to every reported covariance, whatever the back end, because a map "
+        "error is shared by all frames nearby and does not average out")
+    map_sigma_yaw: float = Field(0.003, ge=0, description="accuracy of the map's line directions, rad (see map_sigma_xy)")
     odometry_floor_xy: float = Field(0.002, gt=0, description="smallest sigma of one odometry step, x and y, m")
     odometry_floor_yaw: float = Field(0.001, gt=0, description="smallest sigma of one odometry step, yaw, rad")
     nonholonomic_sigma: float | None = Field(

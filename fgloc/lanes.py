@@ -1,4 +1,4 @@
-"""Lane-paint masks in BEV pixels: ROI, Gaussian blur, HSV thresholds, optional morphology.
+"""Lane-paint masks in BEV pixels: ROI, Gaussian blur, shading removal, HSV thresholds, optional morphology.
 
 Each preset is a table of named colours, each colour a list of inclusive OpenCV-HSV boxes
 ``[h_lo, h_hi, s_lo, s_hi, v_lo, v_hi]`` (h 0-179). In adaptive mode (the default) every box's lower
@@ -7,7 +7,10 @@ frame's brightness over the ROI (the road, since paint covers a small share of i
 brighter exposure moves the threshold with it instead of emptying or flooding the mask. Two limits:
 boxes defined by brightness alone (``s_lo = 0``) stay ``adaptive_noise_k`` road-noise deviations above
 ``road_v`` (sensor grain does not shrink with the exposure), and no bound asks for more than half the
-contrast between ``road_v`` and 255 (bright frames: paint saturates).
+contrast between ``road_v`` and 255 (bright frames: paint saturates). Shadows are uneven exposure
+within one frame: before thresholding, the brightness is divided by the local bare-road brightness (the
+grey opening over a window wider than any paint) relative to the sunlit road, so that paint in a shadow
+keeps the contrast it has in sun.
 """
 from __future__ import annotations
 
@@ -111,6 +114,27 @@ class LaneDetector:
             return cv2.merge([z, z, gray])  # grayscale: hue = saturation = 0, value = brightness
         return cv2.cvtColor(img, cv2.COLOR_BGR2HSV)
 
+    def _deshade(self, v: np.ndarray, roi: np.ndarray) -> np.ndarray:
+        """Brightness with the illumination divided out: v x reference / local background. The background
+        is a grey opening of the block means (blocks of a fifth of ``shading_window_px``, a 5x5-block
+        window): bright things narrower than the window (lines, zebra stripes with their gaps) vanish
+        from it, while a shadow keeps its extent (no halo of false paint in the sun beside it); the reference is that background's 90th percentile over the ROI (the
+        sunlit road, even when a shadow covers most of the view), to which a shadow is lifted. Saturation does not change with shading."""
+        stats = self.road_value(v, roi)
+        if stats is None or stats[0] < 8:  # a black road (synthetic, or no exposure): nothing to divide out
+            return v
+        h, w = v.shape
+        f = max(1, round(self.cfg.shading_window_px / 5))
+        filled = v.copy()
+        filled[roi == 0] = int(stats[0])  # camera-unseen black must not count as a shadow
+        blocks = cv2.resize(filled, (max(1, w // f), max(1, h // f)), interpolation=cv2.INTER_AREA)
+        local = cv2.morphologyEx(blocks, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8), borderType=cv2.BORDER_REPLICATE)
+        small_roi = cv2.resize(roi, (local.shape[1], local.shape[0]), interpolation=cv2.INTER_NEAREST)
+        vals = np.sort(local[small_roi > 0] if small_roi.any() else local.ravel())
+        ref = float(vals[int(0.9 * (len(vals) - 1))])  # the sunlit road: 90th percentile
+        gain = np.clip(ref / np.maximum(local, 1.0), 0.25, 4.0).astype(np.float32)  # not black holes
+        return cv2.multiply(v, cv2.resize(gain, (w, h), interpolation=cv2.INTER_LINEAR), dtype=cv2.CV_8U)
+
     def _thresholds(self, v: np.ndarray, roi: np.ndarray) -> tuple[float, float, float]:
         """(gain, cap, floor) for the value bounds of one region: ``gain`` scales a lower bound, which then
         stays within [floor, cap] (the cap wins)."""
@@ -142,8 +166,10 @@ class LaneDetector:
             if arr is not None and arr.shape != bev.shape[:2]:
                 raise ValueError(f"{what} shape {arr.shape} differs from the BEV's {bev.shape[:2]}")
         hsv = self._hsv(bev)
-        v = np.ascontiguousarray(hsv[..., 2])
         roi = self._roi(bev.shape[:2], valid)
+        if self.cfg.shading_window_px > 0:
+            hsv[..., 2] = self._deshade(np.ascontiguousarray(hsv[..., 2]), roi)
+        v = np.ascontiguousarray(hsv[..., 2])
         if regions is None:
             parts = [(-1, roi)]
         else:

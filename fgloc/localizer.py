@@ -140,6 +140,8 @@ class Localizer:
         self.monitor = FrameMonitor()  # time gaps and black / overexposed / blurred / occluded frames
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
         self._motion = MotionFallback(config.backend.odometry_fallback_xy, config.backend.odometry_fallback_yaw)
+        b = config.backend  # the map's own error: reported, never fused (it does not average out)
+        self.map_cov = np.diag([b.map_sigma_xy ** 2, b.map_sigma_xy ** 2, b.map_sigma_yaw ** 2])
         self.timer = StageTimer()
 
     def _backends(self):
@@ -181,7 +183,7 @@ class Localizer:
         if self._pf_in_trouble(pf_est, cov):
             self.pf.recenter(pose, cov)                                         # graph pulls the PF back
         self.timer.lap("backend")
-        self._last = PoseEstimate(t, pose, cov, pf_est, step, list(check.events))
+        self._last = PoseEstimate(t, pose, cov + self.map_cov, pf_est, step, list(check.events))
         return self._last
 
     def _blind(self, t: float, events: list[str]) -> PoseEstimate:
@@ -189,7 +191,7 @@ class Localizer:
         particles (as for a failed VO step), so the reported covariance grows while blind."""
         self._move(t, None)
         pose, cov = self.backend.estimate()
-        self._last = PoseEstimate(t, pose, cov, None, None, events)
+        self._last = PoseEstimate(t, pose, cov + self.map_cov, None, None, events)
         return self._last
 
     def _move(self, t: float, step: OdometryStep | None) -> None:

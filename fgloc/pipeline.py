@@ -89,6 +89,7 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
     stats = {"frames": 0, "skipped_frames": [], "vo_failed": 0, "pf_skipped": 0, "multimodal": 0,
              "non_finite": 0, "frame_errors": 0, "dropped": 0, "interrupted": False}
     snapshots, next_snap = [], -math.inf
+    pf_sigmas: list[np.ndarray] = []  # the particle cloud's spread (vehicle frame) after each update
     t_start = time.perf_counter()
     online = "online" if smooth else "trajectory"
     with TrajectoryWriter(out / f"{online}.tum", header=f"fgloc localize {rec.name} backend={loc.backend_kind}") as w, \
@@ -115,6 +116,8 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
                 stats["vo_failed"] += int(est.odometry is not None and not est.odometry.ok)
                 stats["pf_skipped"] += int(est.pf is not None and not est.pf.updated)
                 stats["multimodal"] += int(est.pf is not None and est.pf.multimodal)
+                if est.pf is not None and est.pf.updated:
+                    pf_sigmas.append(est.pf.sigma_vehicle)
                 if frame.t >= next_snap:
                     snapshots.append(_snapshot(loc, frame.t, cfg.pf.n_particles))
                     next_snap = frame.t + SNAPSHOT_EVERY_S
@@ -128,13 +131,19 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
     summary = {"recording": str(rec.root), "backend": loc.backend_kind, **stats,
                "seconds": elapsed, "fps": stats["frames"] / elapsed if elapsed > 0 else math.nan,
                "stage_ms": loc.timer.mean_ms()}
+    if pf_sigmas:  # the particle spread (the paper's Figure 9 quantities), mean over the updated frames
+        summary["pf_spread"] = dict(zip(("longitudinal_m", "lateral_m", "heading_rad"),
+                                        map(float, np.mean(pf_sigmas, axis=0))))
     if snapshots:
         from .plots import write_particles
         write_particles(out / "particles.npz", snapshots)
     if smooth and stats["frames"] > 1:
         from .formats.trajectory import write_tum
         t0 = time.perf_counter()
-        write_tum(loc.batch.smooth(progress=progress), out / "trajectory.tum",
+        smoothed = loc.batch.smooth(progress=progress)
+        if smoothed.cov is not None:
+            smoothed.cov = smoothed.cov + loc.map_cov  # as the online estimates: the map's own error
+        write_tum(smoothed, out / "trajectory.tum",
                   header=f"fgloc smooth {rec.name} (batch Levenberg-Marquardt over {loc.batch.n_keys} keys)")
         summary.update(backend="smooth", smooth_seconds=time.perf_counter() - t0)
     if rec.groundtruth is not None and stats["frames"] > 1:

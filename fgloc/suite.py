@@ -42,6 +42,7 @@ COLUMNS = [  # (column title, dotted key in the task result, scale)
     ("ATE RMSE m", "metrics.ate.translation_m.rmse", 1.0), ("max error m", "metrics.ate.translation_m.max", 1.0),
     ("RPE %", "metrics.rpe.translation_pct", 1.0), ("RPE deg/100m", "metrics.rpe.rotation_deg_per_100m", 1.0),
     ("mean lateral sigma m", "metrics.sigma.mean_lateral_m", 1.0),
+    ("PF lateral spread m", "pf_spread.lateral_m", 1.0), ("PF heading spread rad", "pf_spread.heading_rad", 1.0),
     ("inside 2 sigma (NEES)", "metrics.consistency.inside_2sigma.nees_3dof", 1.0), ("fps", "fps", 1.0),
 ]
 

@@ -53,12 +53,27 @@ def test_per_region_adaptation_for_cameras_exposed_differently():
     img = np.clip(img, 0, 255).astype(np.uint8)
     regions = np.zeros((300, 300), np.int8)
     regions[:, 100:] = 1
-    det = LaneDetector(LaneConfig())
+    det = LaneDetector(LaneConfig(shading_window_px=0))  # per-region exposure alone, no shading removal
     one = det.mask(img)
     assert (one[:, :100] > 0).sum() == 0  # a single threshold for both loses the dark camera's line
     both = det.mask(img, regions=regions)
     assert _iou(both, _truth()) > 0.85
     assert det.last_gains[0] < 0.5 < 1.0 < det.last_gains[1]
+
+
+@pytest.mark.parametrize("shade", [0.45, 0.6])
+def test_shadow_keeps_its_paint(shade):
+    """A shadow across the lower half (a tree, a bridge): the global threshold loses the paint in it,
+    dividing out the local illumination keeps it, without false paint at the shadow's edge."""
+    img = _asphalt().astype(float)
+    img[150:] *= shade
+    img = img.astype(np.uint8)
+    plain = LaneDetector(LaneConfig(shading_window_px=0)).mask(img)
+    assert (plain[160:] > 0).mean() < 0.02  # the shadowed lines are (almost) gone
+    mask = LaneDetector(LaneConfig()).mask(img)
+    assert _iou(mask, _truth()) > 0.85
+    off_paint = (mask > 0) & ~_truth()  # grain specks, most at the hard shadow edge (measured 1.4-2.2 %)
+    assert off_paint.sum() < 0.03 * _truth().sum()
 
 
 def test_valid_region_and_roi_are_respected():
@@ -162,7 +177,8 @@ def test_duckietown_tape_positions(frame):
     rec = read_recording(data_path("duckietown-autobot04"))
     grid = BevGrid(0.12, 0.72, 0.3, 0.002)
     warper = BevWarper(rec.camera, grid)
-    masks = LaneDetector(LaneConfig(preset="duckietown")).masks(warper.warp(rec.source.read(frame)), warper.valid)
+    lanes = LaneConfig(preset="duckietown", shading_window_px=0)  # as configs/duckietown.yaml (evenly lit hall)
+    masks = LaneDetector(lanes).masks(warper.warp(rec.source.read(frame)), warper.valid)
     near = slice(150, 300)
     _, ycols = np.nonzero(masks["yellow"][near])
     _, wcols = np.nonzero(masks["white"][near])

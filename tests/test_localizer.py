@@ -33,6 +33,20 @@ def test_localizer_frame_by_frame(sim_clip):
     assert np.max(np.hypot(e[:, 0], e[:, 1])) < 0.6
     assert np.mean(e[-60:, 1]) < 0.10          # lateral MAE over the last 2 s, m
     assert np.mean(e[-60:, 2]) < 0.03          # heading MAE over the last 2 s, rad
+
+
+def test_reported_covariance_carries_the_map_error(sim_clip):
+    """The map's own error (backend.map_sigma_*) is added to what is reported, never fused: with the
+    same seed the pose is identical and the covariance differs by exactly the map covariance."""
+    rec = read_recording(sim_clip)
+    runs = {}
+    for sx, syaw in ((0.0, 0.0), (0.05, 0.01)):
+        cfg = load_config(None, [f"backend.map_sigma_xy={sx}", f"backend.map_sigma_yaw={syaw}"])
+        loc = Localizer(cfg, rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma, backend="kalman")
+        runs[sx] = [loc.process(f.image, f.t) for f in rec.frames(0, 15)]
+    for a, b in zip(runs[0.0], runs[0.05]):
+        np.testing.assert_allclose(a.pose, b.pose)
+        np.testing.assert_allclose(b.cov - a.cov, np.diag([0.05 ** 2, 0.05 ** 2, 0.01 ** 2]), atol=1e-12)
     assert set(loc.timer.samples) >= {"bev", "lanes", "vo", "pf", "backend"}
 
 
@@ -50,6 +64,8 @@ def test_localize_writes_results(sim_clip, tmp_path, backend):
     assert load_config(out / "config.yaml") == load_config()
     m = json.loads((out / "summary.json").read_text())["metrics"]
     assert m["ate"]["translation_m"]["max"] < 1.0
+    spread = summary["pf_spread"]  # the particle cloud's own spread, beside the back end's sigmas
+    assert 0 < spread["lateral_m"] < 0.5 and 0 < spread["heading_rad"] < 0.2
 
 
 def test_results_folder_refuses_overwrite(tmp_path):
