@@ -16,7 +16,7 @@ lanes:
   adaptive_percentile: 50.0  # percentile of v over the ROI taken as the road brightness (paint must cover less than the rest)
   adaptive_gain: [0.4, 1.6]  # clamp of the threshold scale factor
   adaptive_noise_k: 4.0  # keep the v threshold this many road-noise standard deviations (from the inter-quartile range) above the road (0 = off)
-  shading_window_px: 60  # divide out the illumination (shadows) before thresholding: brightness relative to the local bare road (grey opening) over a window of this size, BEV px; wider than the widest paint and its gaps (zebra stripes), about 1.2 m (0 = off)
+  shading_window_px: 0  # divide out the illumination (shadows) before thresholding: brightness relative to the local bare road (grey opening) over a window of this size, BEV px; wider than the widest paint and its gaps (zebra stripes), e.g. 60 = 1.2 m at 2 cm/px (configs/sim-kart.yaml); 0 = off (on the real RDW stills it cost precision: not yet tuned on real shadows)
   roi: [0.0, 1.0, 0.0, 1.0]  # BEV region used, fractions of the raster: top, bottom, left, right
   valid_erode_px: 2  # shrink the camera's valid BEV region by this, px
   open_px: 0  # morphological opening kernel (removes specks), px (0 = off)
@@ -43,6 +43,9 @@ odometry:
   min_spread_px: 10.0  # smaller RMS spread of inliers = degenerate, failed step
   estimate_tilt: true  # fit each frame's camera pitch/roll vibration with the motion (needs the camera's extrinsics)
   tilt_prior_deg: 0.5  # prior std of that tilt, deg
+  pitch_monitor: true  # estimate the keyframe camera's own pitch error each step and, when its median over pitch_monitor_window steps passes pitch_monitor_deg, rebuild the BEV with the corrected pitch (a bump re-mounted the camera); needs estimate_tilt. Off where the BEV motion is not rigid for the camera (configs/duckietown.yaml: the estimate sits 6 deg off there and the correction loses the run)
+  pitch_monitor_deg: 1.0  # pitch monitor: median pitch error that triggers, deg
+  pitch_monitor_window: 20  # pitch monitor: VO steps in the median
   residual_floor_px: 0.3  # floor on the residual std used for the covariance, px
   rel_sigma_long: 0.04  # extra longitudinal std per metre of the step (motion blur, heave, pitch-vs-translation ambiguity)
   rel_sigma_lat: 0.01  # extra lateral std per metre of the step
@@ -134,6 +137,7 @@ mapping:
   frame_step: 2  # use every this many frames (masks and graph nodes)
   margin_m: 2.0  # extra map border around everything seen, m
   valid_erode_px: 4  # shrink the BEV's valid region before it counts as observed, px
+  max_range_m: null  # accumulate only BEV ground this far ahead at most, m (the near BEV is the sharpest and least sensitive to calibration; null = all)
   min_observations: 3.0  # a map pixel seen fewer times stays unknown (0)
   paint_threshold: 0.4  # lanes.png = 255 where P(paint) >= this
   odometry_sigma_xy_per_m: 0.02  # pose-graph odometry std per metre travelled, m/m

@@ -14,12 +14,12 @@ bev:
   resolution: 0.002
 lanes:
   preset: duckietown
-  shading_window_px: 0  # evenly lit hall; at 2 mm/px a 1.2 m window would be 600 px (the whole BEV)
 odometry:
   frontend: orb      # fgloc odometry on the real floor: after 15 s ORB has turned 183 deg (GT 179), lk 228
   max_translation: 0.15
   keyframe_distance: 0.1
   keyframe_angle: 0.2
+  pitch_monitor: false  # the keyframe-pitch estimate sits +6 deg off on this camera (BEV motion not rigid): it would "correct" the pitch by 12 deg
 pf:
   n_particles: 400   # with 200 and temperature 0.02 the cloud collapses to a line (rank-deficient covariance)
   temperature: 0.05

@@ -66,10 +66,10 @@ def main() -> None:
     print(f"OMP_NUM_THREADS={os.environ.get('OMP_NUM_THREADS', 'unset')}, cv2 threads {cv2.getNumThreads()}, "
           f"{n} frames (CPU time, best of 5 batches), grid {grid.width}x{grid.height} px")
     print(f"BEV warp (640x480 -> BEV)      {t_warp:6.3f} ms/frame")
-    det_flat = LaneDetector(LaneConfig(shading_window_px=0))
-    t_flat = timed(lambda: det_flat.mask(bev, warper.valid), n)
+    det_shade = LaneDetector(LaneConfig(shading_window_px=60))  # as configs/sim-kart.yaml
+    t_shade = timed(lambda: det_shade.mask(bev, warper.valid), n)
     print(f"lane mask (white, adaptive)    {t_mask:6.3f} ms/frame")
-    print(f"  without shading removal      {t_flat:6.3f} ms/frame  (ratio {t_mask / t_flat:.2f})")
+    print(f"  with shading removal (60 px) {t_shade:6.3f} ms/frame  (ratio {t_shade / t_mask:.2f})")
     print(f"BEV warp + lane mask           {t_both:6.3f} ms/frame  (target < 2 ms)")
     gray = cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY)
     det_g = LaneDetector(LaneConfig(preset="gray"))

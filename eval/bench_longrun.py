@@ -1,7 +1,8 @@
 """Long-run benchmark: an hour of driving in online mode (iSAM2 sliding window), at steady memory and
 steady per-frame time. One lap of the shipped map is rendered once and its frames looped with
-increasing timestamps; prints RSS (MB) and ms/frame of ``Localizer.process`` over a window at the start (after warm-up) and at
-the end, their ratios, and the position error to the looped ground truth.
+increasing timestamps; prints RSS (MB) and ms/frame of ``Localizer.process`` (wall time, and the
+process CPU time, which other processes on a shared machine disturb less) over a window at the start
+(after warm-up) and at the end, their ratios, and the position error to the looped ground truth.
 
     OMP_NUM_THREADS=1 python eval/bench_longrun.py [--minutes 60] [--fps 30] [--window 300] [--backend isam2]
 
@@ -41,6 +42,8 @@ def main() -> None:
     ap.add_argument("--window", type=int, default=300, help="frames per measuring window")
     ap.add_argument("--warmup", type=int, default=150, help="frames skipped before the start window")
     ap.add_argument("--backend", default="isam2")
+    ap.add_argument("--report-every", type=float, default=5.0,
+                    help="simulated minutes between progress lines (RSS, ms/frame of the last window)")
     ap.add_argument("--route", default="lap-left")
     ap.add_argument("--set", action="append", default=[], help="config override section.key=value")
     ap.add_argument("--workdir", type=Path, default=None, help="keep / reuse the rendered lap here")
@@ -60,25 +63,31 @@ def main() -> None:
     gt = rec.groundtruth.poses[:n_lap]
     loc = Localizer(cfg, rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma, backend=args.backend)
     windows = {"start": range(args.warmup, args.warmup + args.window), "end": range(n_total - args.window, n_total)}
-    ms, err = np.zeros(n_total), np.zeros(n_total)
+    ms, cpu, err = np.zeros(n_total), np.zeros(n_total), np.zeros(n_total)
     rss = {}
-    for k in tqdm(range(n_total), unit="frame", desc=f"{args.minutes:g} min at {args.fps:g} fps"):
+    every = max(int(args.report_every * 60 * args.fps), args.window)
+    for k in tqdm(range(n_total), unit="frame", desc=f"{args.minutes:g} min at {args.fps:g} fps", mininterval=30):
         image = cv2.imdecode(encoded[k % n_lap], cv2.IMREAD_UNCHANGED)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         est = loc.process(image, k * dt)
-        ms[k] = 1e3 * (time.perf_counter() - t0)
+        ms[k], cpu[k] = 1e3 * (time.perf_counter() - t0), 1e3 * (time.process_time() - c0)
         err[k] = float(np.linalg.norm(est.pose[:2] - gt[k % n_lap, :2]))
         for name, w in windows.items():
             if k == w[-1]:
                 rss[name] = rss_mb()
+        if (k + 1) % every == 0:  # progress: a run stopped early still says how it was going
+            sl = slice(k + 1 - args.window, k + 1)
+            tqdm.write(f"{(k + 1) / args.fps / 60:5.1f} min: {ms[sl].mean():6.2f} ms/frame (CPU {cpu[sl].mean():.2f}) "
+                       f"over the last {args.window} frames, RSS {rss_mb():7.1f} MB, error max {err[sl].max():.3f} m")
     print(f"{n_total} frames ({n_total / n_lap:.1f} laps of {n_lap} frames), backend {args.backend}")
     for name, w in windows.items():
         sl = slice(w[0], w[-1] + 1)
         print(f"{name:5s} frames {w[0]}..{w[-1]}: {ms[sl].mean():7.2f} ms/frame (median {np.median(ms[sl]):.2f}, "
-              f"p95 {np.percentile(ms[sl], 95):.2f}), RSS {rss[name]:7.1f} MB, error mean {err[sl].mean():.3f} m, "
+              f"p95 {np.percentile(ms[sl], 95):.2f}; CPU {cpu[sl].mean():.2f}), RSS {rss[name]:7.1f} MB, error mean {err[sl].mean():.3f} m, "
               f"max {err[sl].max():.3f} m")
     s, e = (slice(w[0], w[-1] + 1) for w in windows.values())
-    print(f"end / start: ms/frame {ms[e].mean() / ms[s].mean():.3f}, RSS {rss['end'] / rss['start']:.3f} "
+    print(f"end / start: ms/frame {ms[e].mean() / ms[s].mean():.3f} (CPU {cpu[e].mean() / cpu[s].mean():.3f}), "
+          f"RSS {rss['end'] / rss['start']:.3f} "
           "(steady = within 10 %)")
 
 

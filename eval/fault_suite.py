@@ -6,39 +6,39 @@ and after it, the recovery distance, and whether the covariance grew while blind
 
 The frames are fed as a live stream (frames/ + timestamps.csv read without the SPEC checks, so
 duplicated / out-of-order timestamps and unreadable files reach the localizer as a camera would give
-them), each frame first through :class:`fgloc.faults.FrameMonitor`. :class:`Guard` below is the
-proposed hook for ``Localizer.process``: drop frames whose time does not advance or that have no
-image; on an unusable image (black, overexposed, blurred, occluded) skip VO and the PF update and
-dead-reckon in time (constant velocity, growing covariance); restart the VO chain after a blind
-spell or a gap it cannot bridge. ``--unguarded`` runs ``Localizer.process`` alone on every frame
-with an image, for comparison.
+them) straight into ``Localizer.process``, which does its own fault handling (its ``FrameMonitor``:
+frames whose time does not advance are dropped, unusable images dead-reckoned, occluders masked out).
 
-Definitions: detected = which detectors fired within the fault's window (+0.5 s): ``monitor``
-(FrameMonitor events), ``reader`` (read_recording refuses the folder, naming the row), ``pf`` (best
-particle score below the no-fault run's 2nd percentile). Error = position error to ground truth
-(m). No-fault bound B = max(0.05 m, 1.5 x the p95 error of the no-fault run). Lost = error >
-max(1 m, 3 B) at any time. Error during = max over
-the frames that see the fault; after = max from the fault's end to the end of the clip. Recovery =
-metres driven from the fault's end until the error is last above B (0: never above it after the
-end). The map-shift fault moves the whole map: its errors are against the ground truth shifted with
-the map (what the localizer can at best know).
+Definitions: detected = which detectors fired: ``monitor`` (the Localizer's events, within the
+fault's window + 1 s), ``reader`` (read_recording refuses the folder, naming the row), ``pf`` (best
+particle score within the window + 0.5 s below the no-fault run's 2nd percentile). Error = position
+error to ground truth (m). No-fault bound B = max(0.05 m, 1.5 x the largest p95 error of the no-fault
+runs with particle-filter seeds 0 .. ``--ref-seeds`` - 1: after a fault the particles draw other random
+numbers than the no-fault run, so the bound covers that spread). Lost = error > max(1 m, 3 B) at any
+time. Error during = max over the frames that see the fault (+ 0.5 s); after = max from the fault's
+end to the end of the clip. Recovery = metres driven from the fault's end until the error is last
+above B (0: never above it after the end). The pitch fault is a jump that lasts to the end of the clip: its end is the jump (during = the
+0.5 s from it, after = from it on). The map-shift fault moves the whole map: its errors are against
+the ground truth shifted with the map (what the localizer can at best know).
 """
 from __future__ import annotations
 
 import argparse
 import csv
+import re
 import tempfile
 import time
 import traceback
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
 
 from fgloc.config import load_config
-from fgloc.faults import Fault, FrameMonitor, apply_faults, read_faults
+from fgloc.faults import Fault, apply_faults, read_faults
 from fgloc.formats import FormatError
 from fgloc.formats.recording import ImageFolder, read_recording
-from fgloc.localizer import Localizer, PoseEstimate
+from fgloc.localizer import Localizer
 from fgloc.sim import simulate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,66 +59,6 @@ def stream(folder: Path):
         yield t, source.read(i)
 
 
-class Guard:
-    """The proposed Localizer hook (see the module docstring), written on the Localizer's public parts.
-
-    Blind frames (unusable image) and time gaps the VO cannot bridge are dead-reckoned *in time*: the
-    mean VO rate of the last ``rate_steps`` good steps (m/s, rad/s) times the elapsed time, with the
-    back end's fallback sigmas grown as a random walk (variance x elapsed frame intervals), into the
-    back end(s) and the particles.
-    After a blind spell, or across such a gap, the VO chain restarts at the next good frame; that
-    frame's failed step makes the back ends repeat their last step (their documented constant-velocity
-    fallback), so the guard dead-reckons the first half of the interval and lets that repeat the second.
-    """
-
-    def __init__(self, loc: Localizer, rate_steps: int = 4, occluded_blind: bool = True):
-        self.loc, self.rate_steps = loc, rate_steps
-        self.monitor = FrameMonitor(occluded_usable=not occluded_blind)
-        self.rate = np.zeros(3)          # mean VO motion per second over the last good steps, vehicle frame
-        self.rates: list[np.ndarray] = []
-        self.nominal_dt: float | None = None
-        self.t_prev: float | None = None
-        self.restart_vo = False
-        self.last_check = None
-
-    def _dead_reckon(self, t: float, dt: float, particles_dt: float) -> None:
-        """Back ends: the motion of ``dt`` s ending at ``t``; particles: that of ``particles_dt`` s."""
-        b = self.loc.config.backend
-        n = max(1.0, dt / (self.nominal_dt or dt))
-        cov = np.diag(np.square([b.odometry_fallback_xy, b.odometry_fallback_xy, b.odometry_fallback_yaw])) * n
-        for backend in (self.loc.backend,) + ((self.loc.batch,) if self.loc.batch is not None else ()):
-            backend.add_odometry(t, self.rate * dt, cov)            # covariance grows while blind
-        self.loc.pf.predict(self.rate * particles_dt, cov * particles_dt / dt)
-
-    def process(self, image, t: float) -> PoseEstimate | None:
-        check = self.last_check = self.monitor.check(image, t)
-        if not check.use_frame:                                      # time does not advance / no image
-            return None
-        if self.t_prev is None:                                      # the first frame: as it is
-            est = self.loc.process(image, t)
-            self.t_prev = t
-            return est
-        dt = t - self.t_prev
-        if not check.use_image:                                      # blind: dead-reckon in time
-            self._dead_reckon(t, dt, dt)
-            self.t_prev, self.restart_vo = t, True
-            pose, cov = self.loc.backend.estimate()
-            return PoseEstimate(t, pose, cov, events=list(check.events))
-        reach = float(np.linalg.norm(self.rate[:2])) * dt
-        if self.restart_vo or reach > self.loc.config.odometry.max_translation:  # VO cannot bridge this
-            self._dead_reckon(self.t_prev + dt / 2, dt / 2, dt)      # the failed step repeats the other half
-            self.loc.vo.reset()                                      # its next step() returns None = failed
-            self.restart_vo = False
-        est = self.loc.process(image, t)
-        o = est.odometry
-        if o is not None and o.ok and o.dt > 0:                      # VO rate, averaged: one step is noisy
-            self.rates = (self.rates + [o.delta / o.dt])[-self.rate_steps:]
-            self.rate, self.nominal_dt = np.mean(self.rates, axis=0), o.dt
-        self.t_prev = t
-        est.events += list(check.events)
-        return est
-
-
 def open_recording(folder: Path):
     """Camera, truth and map of a folder. One whose timestamps break SPEC (read_recording refuses it:
     duplicate / reorder, which leave the map alone) is opened through its source recording."""
@@ -128,23 +68,18 @@ def open_recording(folder: Path):
         return read_recording(read_faults(folder)["source"])
 
 
-def run(folder: Path, cfg, guarded: bool, rate_steps: int = 4, occluded_blind: bool = True) -> dict:
-    """Localise a (possibly faulty) recording folder frame by frame; never raises."""
+def run(folder: Path, cfg, seed: int = 0) -> dict:
+    """Localise a (possibly faulty) recording folder frame by frame through ``Localizer.process``
+    (particle filter seed ``seed``); never raises (a crash is reported in ``crash``)."""
     rec = open_recording(folder)
-    loc = Localizer(cfg, rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma)
-    guard = Guard(loc, rate_steps, occluded_blind)
+    loc = Localizer(cfg, rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma, seed=seed)
     out = {"t": [], "pose": [], "cov": [], "events": {}, "pf_score": [], "non_finite": 0, "crash": None}
     try:
         for t, image in stream(folder):
-            if guarded:
-                est = guard.process(image, t)
-                events = list(guard.last_check.events)
-            else:  # detection only; every frame with an image goes to the localizer
-                events = list(guard.monitor.check(image, t).events)
-                est = loc.process(image, t) if image is not None else None
-            if events:
-                out["events"][t] = events
-            if est is None:
+            est = loc.process(image, t)
+            if est.events:
+                out["events"][t] = est.events
+            if est.dropped:
                 continue
             if not (np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.cov))):
                 out["non_finite"] += 1
@@ -174,9 +109,7 @@ def main() -> None:
     ap.add_argument("--fault-at", type=float, default=20.0, help="m of driving before each fault")
     ap.add_argument("--start-s", type=float, default=0.0, help="arc length on lap-left where the clip starts, m")
     ap.add_argument("--only", default="", help="comma-separated fault kinds (default: all)")
-    ap.add_argument("--unguarded", action="store_true", help="no FrameMonitor guard in front of Localizer.process")
-    ap.add_argument("--rate-steps", type=int, default=4, help="guard: VO steps averaged for dead reckoning")
-    ap.add_argument("--occluded-usable", action="store_true", help="guard: feed occluded frames to VO and PF")
+    ap.add_argument("--ref-seeds", type=int, default=3, help="no-fault runs (particle filter seeds) for the bound")
     ap.add_argument("--set", action="append", default=[], help="config override section.key=value")
     ap.add_argument("--workdir", type=Path, default=None)
     args = ap.parse_args()
@@ -187,13 +120,19 @@ def main() -> None:
         simulate(MAP, base, route="lap-left", conditions="realistic", fps=args.fps, max_frames=args.frames,
                  start_s=args.start_s, laps=1.0, overwrite=True)
     t0 = time.perf_counter()
-    ref = run(base, cfg, not args.unguarded, args.rate_steps, not args.occluded_usable)
-    if ref["crash"] or len(ref["t"]) < 2:
-        raise SystemExit(f"the no-fault run failed: {ref['crash']}")
-    e_ref, _ = errors(ref)
-    bound = max(0.05, 1.5 * float(np.percentile(e_ref, 95)))
-    print(f"no-fault run: {len(e_ref)} frames, error p95 {np.percentile(e_ref, 95):.3f} m, max {e_ref.max():.3f} m "
-          f"-> bound B = {bound:.3f} m ({time.perf_counter() - t0:.0f} s)", flush=True)
+    p95, refs = [], []
+    for seed in range(max(args.ref_seeds, 1)):  # a fault run's particles draw other random numbers after the fault
+        res = run(base, cfg, seed)
+        if res["crash"] or len(res["t"]) < 2:
+            raise SystemExit(f"the no-fault run (seed {seed}) failed: {res['crash']}")
+        e_ref, _ = errors(res)
+        p95.append(float(np.percentile(e_ref, 95)))
+        false_alarms = sorted({e.split(" (")[0] for ev in res["events"].values() for e in ev})
+        print(f"no-fault run, seed {seed}: {len(e_ref)} frames, error p95 {p95[-1]:.3f} m, max {e_ref.max():.3f} m; "
+              f"{len(res['events'])} frames with events (false alarms: {', '.join(false_alarms) or 'none'})", flush=True)
+        refs.append(res)
+    bound, ref = max(0.05, 1.5 * max(p95)), refs[0]
+    print(f"bound B = {bound:.3f} m ({time.perf_counter() - t0:.0f} s)", flush=True)
     score_lo = float(np.nanpercentile(ref["pf_score"], 2)) if np.isfinite(ref["pf_score"]).any() else np.nan
     rows = []
     kinds = set(filter(None, args.only.split(",")))
@@ -215,7 +154,7 @@ def main() -> None:
             read_recording(folder)
         except Exception as e:  # noqa: BLE001
             refused = str(e).split(": ", 1)[-1][:60]
-        res = run(folder, cfg, not args.unguarded, args.rate_steps, not args.occluded_usable)
+        res = run(folder, cfg)
         if res["crash"] or len(res["t"]) < 2:
             rows.append((spec, f"CRASH {res['crash']}"))
             print(spec, rows[-1][1], flush=True)
@@ -223,10 +162,12 @@ def main() -> None:
         shift = (Fault.parse(spec).get("dx"), Fault.parse(spec).get("dy")) if kind == "map-shift" else (0.0, 0.0)
         e, s = errors(res, shift)
         ta, tb = fault.get("t_affected", fault["t"])
+        if kind == "pitch":  # the jump is the event (its frames are all after it): measure from the jump
+            tb = ta
         during = (res["t"] >= ta) & (res["t"] <= tb + 0.5)
         after = res["t"] > tb
         ev_times = np.array(sorted(res["events"]))
-        monitor_hit = bool(len(ev_times) and np.any((ev_times >= ta) & (ev_times <= tb + 0.5)))
+        monitor_hit = bool(len(ev_times) and np.any((ev_times >= ta) & (ev_times <= tb + 1.0)))
         score = res["pf_score"][during]
         pf_hit = bool(np.isfinite(score_lo) and np.nanmin(score, initial=np.inf) < score_lo)
         detected = "+".join([n for n, hit in (("monitor", monitor_hit), ("reader", bool(refused)), ("pf", pf_hit)) if hit]) or "no"
@@ -240,9 +181,10 @@ def main() -> None:
         rows.append((spec, detected, "yes" if lost else "no", float(e[during].max()) if during.any() else np.nan,
                      float(e[after].max()) if after.any() else np.nan, recovery, growth, res["non_finite"],
                      time.perf_counter() - t0, refused))
-        print(spec, rows[-1][1:], flush=True)
+        seen = Counter(re.match(r"[A-Za-z ]*", e).group().strip() for ev in res["events"].values() for e in ev)
+        print(spec, rows[-1][1:], "events:", dict(seen), flush=True)
 
-    print(f"\nno-fault bound B = {bound:.3f} m; guard {'off' if args.unguarded else 'on'}; clip {args.frames} frames "
+    print(f"\nno-fault bound B = {bound:.3f} m; clip {args.frames} frames "
           f"at {args.fps} fps, faults at {args.fault_at} m; work folder {work}")
     head = f"{'fault':40s} {'detected':9s} {'lost':4s} {'err dur':>8s} {'err aft':>8s} {'recov m':>8s} " \
            f"{'sig x':>6s} {'NaN':>4s} {'pass':>4s}"

@@ -1,7 +1,7 @@
 """Lane-mask quality on a simulated recording: precision and recall of the mask against the TRUE map's
 paint seen from the ground-truth pose (within 2 px), over every frame, for mask variants side by side.
 
-    OMP_NUM_THREADS=1 python eval/lane_quality.py REC [--every 5] [--variant "" --variant "lanes.shading_window_px=0"]
+    OMP_NUM_THREADS=1 python eval/lane_quality.py REC [--every 5] [--variant "" --variant "lanes.shading_window_px=60"]
 
 REC is a simulated recording (its ground truth is exact; the true map is maps/rdw-practice unless --map).
 Prints per variant: mean precision, mean recall, the 5th-percentile recall (the frames where paint goes
@@ -51,7 +51,7 @@ def main() -> None:
                     help="comma-separated section.key=value overrides ('' = defaults); repeatable")
     a = ap.parse_args()
     rec, lane_map = read_recording(a.recording), read_map(a.map)
-    variants = a.variant if a.variant is not None else ["", "lanes.shading_window_px=0"]
+    variants = a.variant if a.variant is not None else ["lanes.shading_window_px=60", ""]
     cfgs = {v: load_config(None, [s for s in v.split(",") if s]) for v in variants}
     grid = BevGrid.from_config(next(iter(cfgs.values())).bev)
     warper = BevWarper(rec.camera, grid)

@@ -9,10 +9,12 @@ Steps:
    scaled by 0.21/0.236 (the BEV lane width is 0.236 m where the map says 0.21 m).
 2. KITTI 01 clip: tools/convert_kitti.py into the workdir.
 3. Visual odometry drift against GT for both (``fgloc.odometry.dead_reckon`` + ``drift``; Duckietown
-   scored without GT poses at y < 0).
+   scored without GT poses at y < 0), and for Duckietown the camera-to-GT clock offset where the VO's
+   heading changes best match the GT's (``eval/gt_quality.py``).
 4. ``eval/suites/realdata.yaml`` (every back end on Duckietown, GT y < 0 excluded) via ``fgloc.suite``.
 5. ``docs/results/realdata/README.md`` (tables, targets of issue 11 with pass/fail) and figures
-   (tools/make_realdata_figures.py).
+   (tools/make_realdata_figures.py); a diagnostic table scores the same Duckietown trajectories on the GT
+   clock and without the GT poses that fail the GT's own heading-vs-motion check (``eval/gt_quality.py``).
 """
 from __future__ import annotations
 
@@ -27,9 +29,9 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from fgloc.config import load_config  # noqa: E402
-from fgloc.formats.recording import read_recording  # noqa: E402
-from fgloc.odometry import dead_reckon, drift  # noqa: E402
+from fgloc.config import load_config
+from fgloc.formats.recording import read_recording
+from fgloc.odometry import dead_reckon, drift
 
 DATA = Path(os.environ.get("FGLOC_DATA", REPO.parent / "shared" / "data"))
 DOCS = REPO / "docs" / "results" / "realdata"
@@ -39,8 +41,8 @@ HEIGHT_SCALE = 0.21 / 0.236  # map lane width / BEV lane width (eval/calib_repor
 TARGETS = {"lateral_mae_m": 0.05, "heading_mae_rad": 0.05, "longitudinal_rmse_m": 0.15, "max_error_m": 0.15}
 
 
-def _tool(name: str):
-    spec = importlib.util.spec_from_file_location(name, REPO / "tools" / f"{name}.py")
+def _tool(name: str, folder: str = "tools"):
+    spec = importlib.util.spec_from_file_location(name, REPO / folder / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
@@ -60,7 +62,9 @@ def prepare(workdir: Path) -> dict[str, Path]:
 
 
 def vo_drift(recs: dict[str, Path]) -> list[dict]:
-    """Dead-reckoning drift rows: (name, config, lengths, translation %, heading deg/100 m, end error)."""
+    """Dead-reckoning drift rows: (name, config, lengths, translation %, heading deg/100 m, end error);
+    Duckietown rows also carry ``clock_offset_s`` / ``clock_corr`` (:func:`gt_quality.clock_offset`)."""
+    gq = _tool("gt_quality", "eval")
     rows = []
     for name, config, lengths, keep in [
             ("duckietown", "configs/duckietown.yaml", (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
@@ -70,10 +74,32 @@ def vo_drift(recs: dict[str, Path]) -> list[dict]:
         cfg = load_config(REPO / config)
         traj, summary = dead_reckon(rec, cfg, progress=False)
         d = drift(traj, rec.groundtruth, lengths=lengths, keep_fn=keep)
-        rows.append({"recording": name, "config": config, "frames": summary["frames"],
-                     "failed_steps": summary["failed_steps"], "path_m": summary["path_length_m"],
-                     "ms_per_frame": summary["vo_ms_per_frame"], **d})
+        row = {"recording": name, "config": config, "frames": summary["frames"],
+               "failed_steps": summary["failed_steps"], "path_m": summary["path_length_m"],
+               "ms_per_frame": summary["vo_ms_per_frame"], **d}
+        if keep is not None:
+            row["clock_offset_s"], row["clock_corr"] = gq.clock_offset(traj, rec.groundtruth, keep_fn=keep)
+        else:
+            row["pitch_corr"], row["pct_per_deg"], row["pitch_range_deg"] = step_error_vs_pitch(traj, rec.groundtruth)
+        rows.append(row)
     return rows
+
+
+def step_error_vs_pitch(traj, gt) -> tuple[float, float, float]:
+    """KITTI: how the VO's per-frame forward error follows the camera's pitch in the world (the road grade
+    under the car; from the 3-D ground truth): (correlation, % of the step per degree, pitch range deg).
+    A flat-road BEV reads a road that tilts away from the car's plane at a wrong scale."""
+    import numpy as np
+
+    from fgloc.geometry import between
+    T = _tool("convert_kitti").read_poses(DATA / "kitti-odometry-01-clip" / "poses.txt")[:len(traj.t)]
+    z = T[:, :3, 2]  # optical axis in the world (y down)
+    pitch = np.degrees(np.arctan2(-z[:, 1], np.hypot(z[:, 0], z[:, 2])))
+    e, g = traj.poses, gt.poses[:len(traj.t)]
+    rel = np.array([between(e[k - 1], e[k])[0] / between(g[k - 1], g[k])[0] - 1.0 for k in range(1, len(e))])
+    mid = 0.5 * (pitch[1:] + pitch[:-1])
+    return (float(np.corrcoef(rel, mid)[0, 1]), float(100 * np.polyfit(mid, rel, 1)[0]),
+            float(np.ptp(pitch)))
 
 
 def _num(r: dict, *keys, scale: float = 1.0):
@@ -102,38 +128,87 @@ def localisation_rows(results: list[dict]) -> list[list[str]]:
         mx = _num(m, "ate", "translation_m", "max")
         ok = all(v is not None for v in (lat, hdg, lon, mx)) and lat < TARGETS["lateral_mae_m"] and \
             hdg < TARGETS["heading_mae_rad"] and lon < TARGETS["longitudinal_rmse_m"] and mx < TARGETS["max_error_m"]
-        rows.append([r["job"], r["backend"], f"{fr.get('used', '-')}/{fr.get('associated', '-')} "
-                     f"({fr.get('excluded', '-')} excl.)", _f(lat), _f(hdg), _f(lon),
+        rows.append([r["job"], r["backend"], (f"{fr.get('used', '-')}/{fr.get('associated', '-')} "
+                     f"({fr.get('excluded', '-')} excl.)"), _f(lat), _f(hdg), _f(lon),
                      _f(_num(m, "ate", "translation_m", "rmse")), _f(mx),
                      _f(_num(m, "rpe", "translation_pct"), 1), _f(r.get("fps"), 1), "yes" if ok else "no"])
     return rows
 
 
-def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]) -> Path:
+def diagnostic_rows(results: list[dict], gt, offset: float) -> list[list[str]]:
+    """Each Duckietown trajectory scored three ways: as in the main table (GT y < 0 excluded), on the GT
+    clock (``offset`` s added to the camera stamps), and on the GT clock without the GT poses that fail
+    :func:`gt_quality.gt_consistent`: lateral MAE, heading MAE (rad), longitudinal RMSE, max error (m)."""
+    from fgloc.formats.trajectory import read_tum
+    gq = _tool("gt_quality", "eval")
+    rows = []
+    for r in results:
+        tum = Path(r.get("out", "")) / "trajectory.tum"
+        if "error" in r or not tum.is_file():
+            continue
+        cells = [r["job"], r["backend"]]
+        for off, cons in ((0.0, False), (offset, False), (offset, True)):
+            m = gq.diagnostic_summary(read_tum(tum), gt, off, 0.0, cons)
+            v = m["vehicle_frame"]
+            cells.append(f"{m['frames']['used']}: {_f(v['lateral_m']['mae'])} / "
+                         f"{_f(math.radians(v['heading_deg']['mae']))} / {_f(v['longitudinal_m']['rmse'])} / "
+                         f"{_f(m['ate']['translation_m']['max'])}")
+        rows.append(cells)
+    return rows
+
+
+def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str], diag: dict | None = None) -> Path:
     heads = ["recording", "back end", "frames scored / with GT", "lateral MAE m", "heading MAE rad",
              "longitudinal RMSE m", "ATE RMSE m", "max error m", "RPE %", "frames/s", "issue-11 targets met"]
     md = ["# Real data results", "",
-          "Made by `OMP_NUM_THREADS=1 python eval/realdata.py` (suite `eval/suites/realdata.yaml`, configs "
-          "`configs/duckietown.yaml`, `configs/kitti.yaml`, camera `configs/cameras/duckietown-autobot04.yaml`).", "",
+          ("Made by `OMP_NUM_THREADS=1 python eval/realdata.py` (suite `eval/suites/realdata.yaml`, configs "
+          "`configs/duckietown.yaml`, `configs/kitti.yaml`, camera `configs/cameras/duckietown-autobot04.yaml`)."), "",
           "## Duckietown autobot04: localisation on the real map", "",
-          "Scored against the watchtower ground truth, **excluding GT poses with y < 0** (about 6 % of the GT sits "
+          ("Scored against the watchtower ground truth, **excluding GT poses with y < 0** (about 6 % of the GT sits "
           "0.25-0.45 m south of the bottom road: a watchtower error, see ../shared/data/README.md). Targets "
           f"(issue 11): lateral MAE < {TARGETS['lateral_mae_m']} m, heading MAE < {TARGETS['heading_mae_rad']} rad, "
           f"longitudinal RMSE < {TARGETS['longitudinal_rmse_m']} m, every scored frame within "
-          f"{TARGETS['max_error_m']} m. `duckietown-h089` = camera height x 0.21/0.236 (tools/with_camera.py --height-scale).", "",
+          f"{TARGETS['max_error_m']} m. `duckietown-h089` = camera height x 0.21/0.236 (tools/with_camera.py --height-scale)."), "",
           "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     md += ["| " + " | ".join(r) + " |" for r in localisation_rows(results)]
+    md += ["", ("`duckietown-seed1` / `duckietown-seed2`: the `duckietown` isam2 run with VO RANSAC seeds 1 and 2 "
+                "(`odometry.seed`, 0 above): how far one run's figures stand for the method.")]
     md += ["", "## Visual odometry drift against ground truth (dead reckoning from the start pose)", "",
-           "| recording | config | frames | failed steps | VO path m | segments m | translation drift % | "
-           "heading drift deg/100 m | end error m | GT path m | VO ms/frame |", "|" + "---|" * 11]
+           ("| recording | config | frames | failed steps | VO path m | segments m | translation drift % | "
+           "heading drift deg/100 m | end error m | GT path m | VO ms/frame |"), "|" + "---|" * 11]
     for d in drift_rows:
         md.append(f"| {d['recording']} | `{d['config']}` | {d['frames']} | {d['failed_steps']} | {d['path_m']:.2f} | "
                   f"{', '.join(f'{x:g}' for x in d['lengths_m'])} | {d['translation_pct']:.2f} | "
                   f"{d['heading_deg_per_100m']:.1f} | {d['end_error_m']:.3f} | {d['gt_path_m']:.2f} | "
                   f"{d['ms_per_frame']:.1f} |")
-    md += ["", "KITTI target (issue 11): drift under 3 % over the clip.", "",
-           "## RDW kart stills", "", "Stitched BEV of the three cameras and HSV lane masks: "
-           "[`docs/figures/rdw_bev_masks.png`](../../figures/rdw_bev_masks.png) (tools/convert_rdw.py).", "",
+    kit = next((d for d in drift_rows if "pitch_corr" in d), None)
+    md += ["", "KITTI target (issue 11): drift under 3 % over the clip."]
+    if kit:
+        md += ["", (f"What is left on KITTI: the per-frame forward error of the VO follows the camera's pitch in the "
+               f"world (the ramp's grade changes by {kit['pitch_range_deg']:.1f} deg over the clip; correlation "
+               f"{kit['pitch_corr']:.2f}, {kit['pct_per_deg']:.1f} % of the step per degree, "
+               "`step_error_vs_pitch`): the flat-road BEV scales a road that tilts away from the car's plane "
+               "wrongly. Fixing it needs the pitch per frame (e.g. from the lane lines' vanishing point).")]
+    md += [""]
+    if diag:
+        md += ["## Diagnosis: the Duckietown ground truth and clock", "",
+               (f"* Camera clock vs GT clock: the VO's heading changes over 0.3 s match the GT's best with the camera "
+               f"stamps shifted by {diag['offset']:+.2f} s (camera time + offset = GT time; correlation "
+               f"{diag['corr']:.2f}; eval/gt_quality.py `clock_offset`), the same in the three parts the two "
+               "timestamp stalls (0.80 s at frames 42->43, 0.97 s at 160->161) cut the run into."),
+               (f"* GT self-consistency: {diag['n_inconsistent']} of {diag['n_frames']} frames have a GT heading more "
+               "than 30 deg from the direction of the GT's own motion (`gt_consistent`), all within 0.5 s after a "
+               "watchtower segment start, where the GT heading sweeps through ~100 deg while the robot drives "
+               f"straight. Elsewhere (scored frames) the GT heading and the GT motion direction differ by "
+               f"{diag['gt_heading_vs_motion_rad']:.3f} rad MAE, the same order as the heading target (0.05 rad)."),
+               "", "Each cell: frames scored: lateral MAE m / heading MAE rad / longitudinal RMSE m / max error m.", "",
+               ("| recording | back end | as above (camera clock, GT y < 0 excluded) | on the GT clock | "
+               "GT clock, inconsistent GT also excluded |"), "|---|---|---|---|---|"]
+        md += ["| " + " | ".join(r) + " |" for r in diag["rows"]]
+        md += [""]
+    md += [
+           "## RDW kart stills", "", ("Stitched BEV of the three cameras and HSV lane masks: "
+           "[`docs/figures/rdw_bev_masks.png`](../../figures/rdw_bev_masks.png) (tools/convert_rdw.py)."), "",
            "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     path = DOCS / "README.md"
     path.write_text("\n".join(md) + "\n", encoding="utf-8")
@@ -171,7 +246,16 @@ def main() -> None:
                            f"{rec.name}, every back end (GT y < 0 m excluded)")
         names = ["duckietown_backends.png"] + [f"duckietown_{r['label']}_{k}.png" for r in runs
                                                for k in ("trajectory", "errors")]
-    print(f"wrote {write_readme(results, drift_rows, names)}")
+    gq = _tool("gt_quality", "eval")
+    duck = next(d for d in drift_rows if d["recording"] == "duckietown")
+    ok = gq.gt_consistent(rec.groundtruth, rec.timestamps)
+    diag = {"offset": duck["clock_offset_s"], "corr": duck["clock_corr"], "n_frames": len(ok),
+            "n_inconsistent": int((~ok).sum()),
+            "gt_heading_vs_motion_rad": gq.heading_vs_motion_mae(rec.groundtruth, lambda p: p[:, 1] >= 0.0),
+            "rows": diagnostic_rows([r for r in results if r["job"] == "duckietown"], rec.groundtruth,
+                                    duck["clock_offset_s"])}
+    print(json.dumps({k: v for k, v in diag.items() if k != "rows"}, indent=1))
+    print(f"wrote {write_readme(results, drift_rows, names, diag)}")
 
 
 if __name__ == "__main__":

@@ -22,10 +22,14 @@ singular vector of the stacked unit line vectors ``x0 x x1``, in normalised came
 Features are tracked once in the image (pyramidal LK with a forward-backward check) and mapped into the
 BEV at each iteration: equivalent to tracking in the BEV, without re-warping every frame per iteration.
 Units: radians inside, pixels of the undistorted image, BEV pixels of the :class:`~fgloc.bev.BevGrid`.
+
+While localising, :class:`PitchMonitor` watches the mounting pitch frame by frame from the visual
+odometry's own fit and reports a pitch that has jumped (a bump), for the localizer to rebuild its BEV.
 """
 from __future__ import annotations
 
 import logging
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
 
@@ -400,3 +404,30 @@ def _secant(x: np.ndarray, fx: np.ndarray, last: tuple[np.ndarray, np.ndarray] |
     dx = x - x0
     slope = np.where(np.abs(dx) > 1e-6, (r - r0) / np.where(np.abs(dx) > 1e-6, dx, 1.0), -1.0)
     return x - r / np.clip(slope, -2.0, -0.5)
+
+
+class PitchMonitor:
+    """On-line check of the camera's mounting pitch (a bump on a kart can leave the camera pitched
+    differently for the rest of the run), from the visual odometry's per-step estimate of the
+    keyframe camera's pitch error (:func:`fgloc.odometry.keyframe_pitch`): vibration is zero-mean and
+    averages out, a new mounting shows as a persistent offset. ``update(step)`` returns the correction
+    (rad, to add to the camera's pitch: the median of the newest half-window) once the median of the
+    last ``window`` estimates is beyond ``threshold_deg``, else None; after a correction it starts
+    afresh (the BEV has changed)."""
+
+    def __init__(self, window: int = 20, threshold_deg: float = 1.0):
+        self.window, self.threshold = window, np.radians(threshold_deg)
+        self.samples: deque[float] = deque(maxlen=window)
+
+    def update(self, step) -> float | None:
+        if step is None or not step.ok or not np.isfinite(step.keyframe_pitch):
+            return None
+        self.samples.append(float(step.keyframe_pitch))
+        if len(self.samples) < self.window:
+            return None
+        if abs(np.median(self.samples)) < self.threshold:
+            return None
+        # the window's median crosses once at least half of it is after a jump: the newest half is all after it
+        correction = float(np.median(list(self.samples)[self.window // 2:]))
+        self.samples.clear()
+        return correction

@@ -48,9 +48,10 @@ class LaneConfig(Section):
     adaptive_noise_k: float = Field(4.0, ge=0, description="keep the v threshold this many road-noise standard "
                                     "deviations (from the inter-quartile range) above the road (0 = off)")
     shading_window_px: int = Field(
-        60, ge=0, description="divide out the illumination (shadows) before thresholding: brightness relative to "
+        0, ge=0, description="divide out the illumination (shadows) before thresholding: brightness relative to "
         "the local bare road (grey opening) over a window of this size, BEV px; wider than the widest paint "
-        "and its gaps (zebra stripes), about 1.2 m (0 = off)")
+        "and its gaps (zebra stripes), e.g. 60 = 1.2 m at 2 cm/px (configs/sim-kart.yaml); 0 = off (on the "
+        "real RDW stills it cost precision: not yet tuned on real shadows)")
     roi: tuple[float, float, float, float] = Field(
         (0.0, 1.0, 0.0, 1.0), description="BEV region used, fractions of the raster: top, bottom, left, right")
     valid_erode_px: int = Field(2, ge=0, description="shrink the camera's valid BEV region by this, px")
@@ -84,6 +85,13 @@ class OdometryConfig(Section):
     estimate_tilt: bool = Field(True, description="fit each frame's camera pitch/roll vibration with the motion "
                                 "(needs the camera's extrinsics)")
     tilt_prior_deg: float = Field(0.5, gt=0, description="prior std of that tilt, deg")
+    pitch_monitor: bool = Field(
+        True, description="estimate the keyframe camera's own pitch error each step and, when its median over "
+        "pitch_monitor_window steps passes pitch_monitor_deg, rebuild the BEV with the corrected pitch (a bump "
+        "re-mounted the camera); needs estimate_tilt. Off where the BEV motion is not rigid for the camera "
+        "(configs/duckietown.yaml: the estimate sits 6 deg off there and the correction loses the run)")
+    pitch_monitor_deg: float = Field(1.0, gt=0, description="pitch monitor: median pitch error that triggers, deg")
+    pitch_monitor_window: int = Field(20, ge=2, description="pitch monitor: VO steps in the median")
     residual_floor_px: float = Field(0.3, ge=0, description="floor on the residual std used for the covariance, px")
     rel_sigma_long: float = Field(0.04, ge=0, description="extra longitudinal std per metre of the step (motion blur, "
                                   "heave, pitch-vs-translation ambiguity)")
@@ -234,6 +242,8 @@ class MappingConfig(Section):
     frame_step: int = Field(2, ge=1, description="use every this many frames (masks and graph nodes)")
     margin_m: float = Field(2.0, ge=0, description="extra map border around everything seen, m")
     valid_erode_px: int = Field(4, ge=0, description="shrink the BEV's valid region before it counts as observed, px")
+    max_range_m: float | None = Field(None, gt=0, description="accumulate only BEV ground this far ahead at most, m "
+                                      "(the near BEV is the sharpest and least sensitive to calibration; null = all)")
     min_observations: float = Field(3.0, gt=0, description="a map pixel seen fewer times stays unknown (0)")
     paint_threshold: float = Field(0.4, gt=0, lt=1, description="lanes.png = 255 where P(paint) >= this")
     odometry_sigma_xy_per_m: float = Field(0.02, gt=0, description="pose-graph odometry std per metre travelled, m/m")

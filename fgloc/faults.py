@@ -21,8 +21,9 @@ Design choices:
   should do, :func:`repair_timestamps`: drop every frame whose time is not after the last kept one
   and log it.
 
-Detection (pure functions, for the Localizer): :func:`check_time_step` and :func:`frame_quality`,
-combined over a stream by :class:`FrameMonitor` (``check(image, t) -> FrameCheck``).
+Detection (pure functions, for the Localizer): :func:`check_time_step`, :func:`frame_quality` and
+:func:`occluder_region` (where an occluder is, for VO to keep out of), combined over a stream by
+:class:`FrameMonitor` (``check(image, t) -> FrameCheck``).
 """
 from __future__ import annotations
 
@@ -153,6 +154,7 @@ class FrameQuality:
     sharpness: float            # variance of the Laplacian over the lower half (the road), grey^2
     flat: float                 # fraction of the lower-middle region without texture (an occluder)
     problems: tuple[str, ...] = ()
+    flat_map: np.ndarray | None = field(default=None, repr=False, compare=False)  # half-res bool: no texture
 
     @property
     def ok(self) -> bool:
@@ -162,6 +164,10 @@ class FrameQuality:
     def usable(self) -> bool:
         """Nothing wrong but occlusion (part of the view is still good)."""
         return all(p.startswith("occluded") for p in self.problems)
+
+    @property
+    def occluded(self) -> bool:
+        return any(p.startswith("occluded") for p in self.problems)
 
 
 def frame_quality(image: np.ndarray, reference_sharpness: float | None = None, blur_ratio: float = 0.3,
@@ -179,9 +185,9 @@ def frame_quality(image: np.ndarray, reference_sharpness: float | None = None, b
     dark = float(np.count_nonzero(g <= 10)) / g.size
     road = g[h // 2:]
     sharpness = float(cv2.Laplacian(road, cv2.CV_32F).var())
-    box = g[h // 4:, w // 4: 3 * w // 4].astype(np.float32)
-    local_var = cv2.blur(box * box, (5, 5)) - cv2.blur(box, (5, 5)) ** 2
-    flat = float(np.count_nonzero(local_var < flat_std ** 2)) / box.size
+    f = g.astype(np.float32)
+    flat_map = cv2.blur(f * f, (5, 5)) - cv2.blur(f, (5, 5)) ** 2 < flat_std ** 2
+    flat = float(np.count_nonzero(flat_map[h // 4:, w // 4: 3 * w // 4])) / ((h - h // 4) * (3 * w // 4 - w // 4))
     problems = []
     if mean < black_mean or dark > dark_fraction:
         problems.append(f"black (mean grey {mean:.1f})")
@@ -191,7 +197,25 @@ def frame_quality(image: np.ndarray, reference_sharpness: float | None = None, b
         problems.append(f"occluded ({100 * flat:.0f} % of the road ahead without texture)")
     elif reference_sharpness is not None and sharpness < blur_ratio * reference_sharpness:
         problems.append(f"blurred (Laplacian variance {sharpness:.1f} < {blur_ratio} x {reference_sharpness:.1f})")
-    return FrameQuality(mean, saturated, dark, sharpness, flat, tuple(problems))
+    return FrameQuality(mean, saturated, dark, sharpness, flat, tuple(problems), flat_map)
+
+
+def occluder_region(quality: FrameQuality, shape: tuple[int, int], min_fraction: float = 0.05,
+                    margin_px: int = 4) -> np.ndarray:
+    """(H, W) bool image mask of the occluder found by :func:`frame_quality`: the textureless blobs
+    covering at least ``min_fraction`` of the image's lower-middle region (so flat paint and sky
+    specks stay out), at full resolution and grown by ``margin_px`` to take in the blob's edges - the
+    edges stand still in the image and would read as "standing still" to VO."""
+    flat = quality.flat_map.astype(np.uint8)
+    h, w = flat.shape
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(flat, connectivity=4)
+    min_area = min_fraction * (h - h // 4) * (3 * w // 4 - w // 4)
+    big = np.flatnonzero(stats[:, cv2.CC_STAT_AREA] >= min_area)
+    big = big[big > 0]  # label 0: the textured rest
+    region = np.isin(labels, big).astype(np.uint8) * 255
+    region = cv2.resize(region, (shape[1], shape[0]), interpolation=cv2.INTER_NEAREST)
+    k = 2 * (margin_px + 5) + 1  # + the 5x5 window's half-width at half resolution (2 -> 4 px) + rounding
+    return cv2.dilate(region, cv2.getStructuringElement(cv2.MORPH_RECT, (k, k))) > 0
 
 
 @dataclass(frozen=True)
@@ -199,17 +223,17 @@ class FrameCheck:
     events: tuple[str, ...]   # what is wrong with this frame (empty: nothing)
     use_frame: bool           # False: drop the frame (its time does not advance, or it has no image)
     use_image: bool           # False: the image is unusable (no VO step, no PF update; dead-reckon)
+    occluded: np.ndarray | None = None  # (H, W) bool image mask of an occluder to keep VO and the PF out of
 
 
 class FrameMonitor:
     """Per-frame fault checks over a stream: time steps against the median frame interval, image
-    quality against the median sharpness of recent good frames."""
+    quality against the median sharpness of recent good frames. An occluded frame is usable (its
+    occluder's region is returned, for the Localizer to mask out) unless ``occluded_usable=False``."""
 
     def __init__(self, history: int = 30, gap_factor: float = 1.5, blur_ratio: float = 0.3,
-                 occluded_usable: bool = False):
+                 occluded_usable: bool = True):
         self.history, self.gap_factor, self.blur_ratio = history, gap_factor, blur_ratio
-        # An occluder's edges stand still in the image, and VO then reads "standing still" (the fault
-        # suite lost 39 m that way): treat occluded frames as blind until VO can mask the occluder out.
         self.occluded_usable = occluded_usable
         self.t_prev: float | None = None
         self.dts: list[float] = []
@@ -232,7 +256,9 @@ class FrameMonitor:
         self.last_quality = q
         if q.ok:
             self.sharp = (self.sharp + [q.sharpness])[-self.history:]
-        return FrameCheck(tuple(events) + q.problems, True, q.usable if self.occluded_usable else q.ok)
+        usable = q.usable if self.occluded_usable else q.ok
+        occluded = occluder_region(q, image.shape[:2]) if usable and q.occluded else None
+        return FrameCheck(tuple(events) + q.problems, True, usable, occluded)
 
 
 # --- injection ------------------------------------------------------------------------------------

@@ -72,7 +72,7 @@ class LaneDetector:
         self.reference_v = cfg.reference_road_v or (preset.reference_road_v if preset else 100.0)
         self._roi_cache: tuple | None = None
         self.last_gains: dict[int, float] = {}
-        k = lambda n: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (n, n)) if n > 0 else None  # noqa: E731
+        k = lambda n: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (n, n)) if n > 0 else None
         self._open, self._close = k(cfg.open_px), k(cfg.close_px)
 
     def _roi(self, shape: tuple[int, int], valid: np.ndarray | None) -> np.ndarray:
@@ -82,7 +82,7 @@ class LaneDetector:
         h, w = shape
         top, bottom, left, right = self.cfg.roi
         roi = np.zeros(shape, np.uint8)
-        roi[int(round(top * h)):int(round(bottom * h)), int(round(left * w)):int(round(right * w))] = 1
+        roi[round(top * h):round(bottom * h), round(left * w):round(right * w)] = 1
         if valid is not None:
             v = valid.astype(np.uint8)
             if self.cfg.valid_erode_px > 0:

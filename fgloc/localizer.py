@@ -16,6 +16,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
+from .autocalib import PitchMonitor
 from .bev import BevGrid, BevWarper
 from .config import PipelineConfig
 from .faults import FrameMonitor
@@ -138,8 +139,12 @@ class Localizer:
         self._started = False
         self._last: PoseEstimate | None = None
         self.monitor = FrameMonitor()  # time gaps and black / overexposed / blurred / occluded frames
+        o = config.odometry  # a camera pitch that jumped (a bump): the BEV is rebuilt
+        self.pitch = PitchMonitor(o.pitch_monitor_window, o.pitch_monitor_deg) if o.pitch_monitor else None
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
         self._motion = MotionFallback(config.backend.odometry_fallback_xy, config.backend.odometry_fallback_yaw)
+        self._pf_t: float | None = None  # when the particles were last moved
+        self._seen_t: float | None = None  # time of the last usable image
         b = config.backend  # the map's own error: reported, never fused (it does not average out)
         self.map_cov = np.diag([b.map_sigma_xy ** 2, b.map_sigma_xy ** 2, b.map_sigma_yaw ** 2])
         self.timer = StageTimer()
@@ -153,25 +158,32 @@ class Localizer:
             return replace(self._last, events=[f"timestamp {t} does not advance: frame dropped"], dropped=True)
         self.timer.start()
         check = self.monitor.check(frame, t)                                    # frame and time faults
-        if self._started and not check.use_image:                               # blind: motion guess only
+        if not self._started and not check.use_image:                           # nothing to start from
+            return PoseEstimate(t, *self._start, events=list(check.events), dropped=True)
+        if not check.use_image:                                                 # blind: motion guess only
             return self._blind(t, list(check.events))
+        if self._seen_t is not None and t - self._seen_t >= self.config.pf.gap_min_s:
+            self.vo.reset()                                                     # after a gap: a new VO chain
+        self._seen_t = t
         bev = self.warper.warp(frame)                                           # undistort + warp to BEV
         self.timer.lap("bev")
         mask = self.lanes.mask(bev, self.warper.valid)                          # lane paint
         self.timer.lap("lanes")
         gray = bev if bev.ndim == 2 else cv2.cvtColor(bev, cv2.COLOR_BGR2GRAY)
-        step = self.vo.step(gray, t, self.warper.valid)                         # visual odometry step
+        occluder = None if check.occluded is None else self.vo.keep_out(self.warper.warp(check.occluded.view(np.uint8)))
+        step = self.vo.step(gray, t, self.warper.valid, occluder)               # visual odometry step
+        events = list(check.events) + self._check_pitch(step)
         self.timer.lap("vo")
         if not self._started:                                                   # first frame: start prior
             for b in self._backends():
                 b.add_prior(t, *self._start)
             self._started = True
-            self._motion.t = t
+            self._motion.t = self._pf_t = t
         else:
             self._move(t, step)                                                 # VO step, or a guess
         self.timer.lap("predict")
         prior = self.pf.estimate()                                              # cloud before this mask
-        pf_est = self.pf.update(mask, self.warper.valid)                        # HOG weights, resampling
+        pf_est = self.pf.update(mask, self.warper.valid) if occluder is None else prior  # HOG weights, resampling
         self.timer.lap("pf")
         if pf_est.updated and not pf_est.multimodal:                            # PF cloud -> pose factor
             for b in self._backends():
@@ -183,25 +195,43 @@ class Localizer:
         if self._pf_in_trouble(pf_est, cov):
             self.pf.recenter(pose, cov)                                         # graph pulls the PF back
         self.timer.lap("backend")
-        self._last = PoseEstimate(t, pose, cov + self.map_cov, pf_est, step, list(check.events))
+        self._last = PoseEstimate(t, pose, cov + self.map_cov, pf_est, step, events)
         return self._last
 
+    def _check_pitch(self, step: OdometryStep | None) -> list[str]:
+        """Rebuild the BEV (and restart VO on it) when the camera's pitch has jumped; its event, if any."""
+        dpitch = None if self.pitch is None else self.pitch.update(step)
+        if dpitch is None:
+            return []
+        cam = self.warper.camera
+        cam = cam.with_extrinsics(pitch=cam.extrinsics.pitch + dpitch)
+        self.warper = BevWarper(cam, self.grid)
+        self.vo = VisualOdometry(self.config.odometry, self.grid, cam)
+        return [(f"camera pitch off by {np.degrees(dpitch):+.2f} deg: BEV rebuilt with pitch "
+                 f"{np.degrees(cam.extrinsics.pitch):.2f} deg")]
+
     def _blind(self, t: float, events: list[str]) -> PoseEstimate:
-        """An unusable image: no VO step and no PF update; the motion guess moves every back end and the
-        particles (as for a failed VO step), so the reported covariance grows while blind."""
-        self._move(t, None)
+        """An unusable image: no VO step and no PF update; the motion guess moves every back end (so the
+        reported covariance grows while blind) and, for up to ``pf.gap_min_s``, the particles (as for a
+        failed VO step). A longer blind spell is a gap, as dropped frames are: the particles wait, to
+        bridge it along the map's routes at the next usable frame, and VO restarts there (a guess per
+        frame would spread the cloud frame by frame, across lanes; VO cannot bridge that far)."""
+        self._move(t, None, particles=t - self._seen_t < self.config.pf.gap_min_s)
         pose, cov = self.backend.estimate()
         self._last = PoseEstimate(t, pose, cov + self.map_cov, None, None, events)
         return self._last
 
-    def _move(self, t: float, step: OdometryStep | None) -> None:
-        """Move the back ends and the particles by the VO step, or by the motion guess when it failed.
-        A gap of dropped frames (at least ``pf.gap_min_s``) the particle filter bridges itself, along the
-        map's routes."""
-        t_prev = self._motion.t
+    def _move(self, t: float, step: OdometryStep | None, particles: bool = True) -> None:
+        """Move the back ends and (``particles``) the particles by the VO step, or by the motion guess
+        when it failed. A gap since the particles last moved (at least ``pf.gap_min_s``: dropped frames,
+        a blind spell) the particle filter bridges itself, along the map's routes."""
+        t_prev = self._pf_t
         delta, delta_cov = self._motion.step(t, step)
         for b in self._backends():
             b.add_odometry(t, delta, delta_cov)
+        if not particles:
+            return
+        self._pf_t = t
         ok = step is not None and step.ok
         if not ok and t - t_prev >= self.config.pf.gap_min_s:
             self.pf.predict(np.zeros(3), None, dt=t - t_prev)

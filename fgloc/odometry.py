@@ -56,6 +56,9 @@ class OdometryStep:
     n_matches: int = 0
     rms_px: float = float("nan")  # RMS inlier residual against the keyframe, BEV px
     keyframe: bool = False   # this frame became the new keyframe
+    tilt: np.ndarray | None = None  # (2,) fitted camera pitch, roll of this frame relative to the keyframe, rad
+    keyframe_pitch: float = float("nan")      # the keyframe camera's own pitch error, rad (:func:`keyframe_pitch`)
+    keyframe_pitch_std: float = float("nan")  # its standard deviation, rad (nan: not measured)
 
 
 @dataclass
@@ -86,6 +89,7 @@ class VisualOdometry:
         self.grid = grid
         self.frontend = make_frontend(cfg)
         self.tilt = tilt_basis(camera) if cfg.estimate_tilt and camera is not None else None
+        self.bend = pitch_bend(camera) if self.tilt is not None else None
         self.lk = isinstance(self.frontend, LKFrontend)
         self.rng = np.random.default_rng(cfg.seed)
         self._mask_cache: tuple | None = None
@@ -154,6 +158,15 @@ class VisualOdometry:
                 self._new_keyframe(img, mask, t, cur)
                 self._rate = None
         return step
+
+    def keep_out(self, region: np.ndarray) -> np.ndarray:
+        """The ``avoid`` mask for :meth:`step` around a BEV region that must give no features (an
+        occluder): the region grown by the front end's reach (half the LK window or descriptor patch,
+        plus the blur), so that no feature's window takes in the region's edges, which stand still."""
+        c = self.cfg
+        r = (c.lk_window if self.lk else c.patch_size) // 2 + int(np.ceil(2 * c.blur_sigma))
+        kernel = cv2.getStructuringElement(cv2.MORPH_RECT, (2 * r + 1, 2 * r + 1))
+        return cv2.dilate((np.asarray(region) > 0).astype(np.uint8), kernel) > 0
 
     def _new_keyframe(self, img, mask, t: float, feats: Features | None = None) -> None:
         feats = self.frontend.detect(img, mask) if feats is None else feats
@@ -250,7 +263,72 @@ class VisualOdometry:
         B[:2, :2] = RT
         dcov = A @ last.cov @ A.T + B @ cov @ B.T + np.diag([(c.rel_sigma_long * dist) ** 2,
                                                            (c.rel_sigma_lat * dist) ** 2, 0.0])
-        return OdometryStep(t, dt, delta, dcov, m, True, "ok", n, rms), pose, cov, fit.inliers
+        kp = (np.nan, np.nan)
+        if c.pitch_monitor and self.tilt is not None and np.hypot(*pose[:2]) >= c.min_spread_px * res:  # needs motion
+            kp = keyframe_pitch(P[fit.inliers], Q[fit.inliers], fit, self.tilt, self.bend,
+                                np.radians(c.tilt_prior_deg), c.residual_floor_px * res)
+        return (OdometryStep(t, dt, delta, dcov, m, True, "ok", n, rms, tilt=fit.tilt, keyframe_pitch=kp[0],
+                             keyframe_pitch_std=kp[1]), pose, cov, fit.inliers)
+
+
+def keyframe_pitch(p: np.ndarray, q: np.ndarray, fit, basis, bend, tilt_prior: float, sigma_floor: float = 0.0,
+                   iterations: int = 3) -> tuple[float, float]:
+    """The pitch error (rad) shared by the keyframe's camera and, with the fitted vibration on top, the
+    current one, and its std, from one step's inlier pairs ``p`` (keyframe) -> ``q`` (current frame),
+    vehicle metres, refitted jointly with the motion and the current frame's tilt.
+
+    A camera pitched by ``d`` more than its model bends both BEVs alike: the ground is ``bend(d)`` of
+    the nominal points (:func:`pitch_bend`), and the current frame's vibration ``tau`` (zero-mean prior
+    ``tilt_prior``) moves it on by ``D tau`` (``basis``, :func:`tilt_basis`). A rigid motion then
+    leaves the residual ``(R D(p) - D(q)) d``, which ``tau`` cannot absorb once the vehicle has moved
+    (``D`` changes along the road); Gauss-Newton on the exact bend. One estimate holds the keyframe's
+    own vibration too; averaged over keyframes (:class:`~fgloc.autocalib.PitchMonitor`) it is the
+    mounting's error."""
+    theta, t, d = float(fit.theta), np.asarray(fit.t, float).copy(), 0.0
+    tau = np.zeros(basis(p[:1]).shape[2]) if fit.tilt is None else np.asarray(fit.tilt, float).copy()
+    k = len(tau)
+    for _ in range(iterations):
+        G = bend(d)
+        pc, qc = (_apply_homography(G, x) for x in (p, q))
+        Dp, Dq = basis(pc), basis(qc)
+        c, s = np.cos(theta), np.sin(theta)
+        R = np.array([[c, -s], [s, c]])
+        rp = pc @ R.T
+        r = (rp + t - qc - np.einsum("nak,k->na", Dq, tau)).reshape(-1)
+        J = np.zeros((2 * len(p), 4 + k))  # d residual / d (tx, ty, theta, tau..., pitch error)
+        J[0::2, 0] = J[1::2, 1] = 1.0
+        J[0::2, 2], J[1::2, 2] = -rp[:, 1], rp[:, 0]
+        J[:, 3:3 + k] = -Dq.reshape(-1, k)
+        J[:, -1] = (np.einsum("ab,nb->na", R, Dp[:, :, 0]) - Dq[:, :, 0]).reshape(-1)
+        sigma2 = max(float(r @ r) / max(len(r) - J.shape[1], 1), sigma_floor ** 2, 1e-12)
+        A, g = J.T @ J, J.T @ r
+        A[3:3 + k, 3:3 + k] += np.eye(k) * sigma2 / tilt_prior ** 2
+        g[3:3 + k] += tau * sigma2 / tilt_prior ** 2
+        try:
+            step = np.linalg.solve(A, -g)
+        except np.linalg.LinAlgError:
+            return float("nan"), float("nan")
+        t, theta, tau, d = t + step[:2], theta + step[2], tau + step[3:3 + k], d + step[-1]
+    var = sigma2 * np.linalg.inv(A)[-1, -1]
+    return float(d), float(np.sqrt(max(var, 0.0)))
+
+
+def _apply_homography(G: np.ndarray, x: np.ndarray) -> np.ndarray:
+    h = np.column_stack([x, np.ones(len(x))]) @ G.T
+    return h[:, :2] / h[:, 2:3]
+
+
+def pitch_bend(camera):
+    """For a camera with extrinsics: ``d -> G`` (3x3), nominal BEV ground point (vehicle metres,
+    homogeneous) -> the ground point that a camera pitched ``d`` rad more than ``camera`` sees
+    through the same pixel. None where :func:`tilt_basis` is None."""
+    from .camera import image_from_ground
+
+    if camera is None or camera.extrinsics is None or camera.ground_homography is not None:
+        return None
+    H = image_from_ground(camera)
+    pitch = camera.extrinsics.pitch
+    return lambda d: np.linalg.inv(image_from_ground(camera.with_extrinsics(pitch=pitch + d))) @ H
 
 
 def tilt_basis(camera, eps: float = 1e-4):

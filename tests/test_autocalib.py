@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 from conftest import data_path
 
-from fgloc.autocalib import angles_from_direction, calibrate_from_motion, forward_direction, vanishing_point
+from fgloc.autocalib import (
+    PitchMonitor,
+    angles_from_direction,
+    calibrate_from_motion,
+    forward_direction,
+    vanishing_point,
+)
 from fgloc.camera import image_from_ground
 from fgloc.formats.camera import CameraModel, Extrinsics
 from fgloc.geometry import transform_points
@@ -178,3 +184,19 @@ def test_cli_writes_refined_camera(tmp_path, straight_frames):
     assert abs(np.degrees(e.pitch - PITCH)) < 0.3 and abs(np.degrees(e.yaw)) < 0.3
     res = CliRunner().invoke(app, ["calibrate", "bev", str(tmp_path / "rec"), "--out", str(out)])
     assert res.exit_code == 1 and "already exists" in res.output
+
+
+def test_pitch_monitor_reports_a_jump_not_vibration():
+    """Keyframe pitch estimates with 0.6 deg of zero-mean vibration never trigger; after a 2 deg jump
+    the monitor reports it within a window, about right, once; failed and unmeasured steps are ignored."""
+    from types import SimpleNamespace
+
+    rng = np.random.default_rng(3)
+    mon = PitchMonitor(window=20, threshold_deg=1.0)
+    step = lambda deg, ok=True: SimpleNamespace(ok=ok, keyframe_pitch=np.radians(deg))
+    assert all(mon.update(step(v)) is None for v in rng.normal(0.0, 0.6, 300))
+    assert mon.update(None) is None and mon.update(step(5.0, ok=False)) is None and mon.update(step(np.nan)) is None
+    fired = [(k, mon.update(step(v))) for k, v in enumerate(rng.normal(2.0, 0.6, 60))]
+    hits = [(k, d) for k, d in fired if d is not None]
+    assert hits and hits[0][0] < 20 and abs(np.degrees(hits[0][1]) - 2.0) < 0.5
+    assert len(mon.samples) < 20 or hits[-1][0] > hits[0][0]  # started afresh after reporting

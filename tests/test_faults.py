@@ -107,6 +107,27 @@ def test_frame_quality_flags_each_fault():
     assert q.usable and not q.ok  # only occlusion: FrameMonitor(occluded_usable=True) lets it through
 
 
+def test_occluder_region_is_masked_not_blinded(rec_path, tmp_path):
+    """An occluded frame stays usable, with the occluder's region (edges included, for VO to keep
+    out of) and little else; ``occluded_usable=False`` makes it blind instead."""
+    out = apply_faults(rec_path, tmp_path / "occ", ["occluder:start=5,count=3"], progress=False)
+    rec = read_recording(out)
+    u0, v0, u1, v1 = read_faults(out)["faults"][0]["params"]["box"]
+    mon, blind = FrameMonitor(), FrameMonitor(occluded_usable=False)
+    for k in range(5):
+        assert mon.check(rec[k].image, rec[k].t).occluded is None
+        blind.check(rec[k].image, rec[k].t)
+    c, b = mon.check(rec[5].image, rec[5].t), blind.check(rec[5].image, rec[5].t)
+    assert c.events[0].startswith("occluded") and c.use_image and not b.use_image
+    region = c.occluded
+    assert region.shape == rec[5].image.shape[:2]
+    assert region[v0:v1, u0:u1].all()                                # the box ...
+    assert region[max(v0 - 3, 0):v1, max(u0 - 3, 0):u1 + 3].all()    # ... with its edges
+    outside = _pixel_ground(CAM, max_range=10.0)[1]                  # the ground the BEV sees
+    outside[max(v0 - 12, 0):, max(u0 - 12, 0):u1 + 12] = False
+    assert region[outside].mean() < 0.02                             # textured road and paint stay
+
+
 def test_pixel_ground_matches_projection():
     pts = np.array([[3.0, 0.5, 0.0], [5.0, -1.0, 0.0], [8.0, 2.0, 0.0]])
     uv, _ = project_vehicle_points(CAM, pts)
@@ -250,3 +271,53 @@ def test_video_source_is_rewritten_as_images(rec_path, tmp_path):
     rec = read_recording(out)
     assert len(rec) == 10 and int(rec[4].image.max()) == 0
     assert np.abs(rec[2].image.astype(int) - src[2].image.astype(int)).mean() < 8  # MJPG-compressed copy
+
+
+# --- long runs: bounded state -----------------------------------------------------------------------
+
+def test_online_backend_state_stays_bounded():
+    """A sliding window must bound memory: the solver's factor slots (marginalised factors' slots are
+    reused) and the back end's bookkeeping stay flat however long the run, key indices stay valid."""
+    from fgloc.backend.isam import OnlineGraph, Tail
+    from fgloc.config import BackendConfig
+
+    g = OnlineGraph(BackendConfig(window=0.5), history=40)
+    g.add_prior(0.0, np.zeros(3), np.eye(3) * 0.01)
+    sizes = []
+    for k in range(1, 400):
+        t = k / 30
+        g.add_odometry(t, np.array([0.2, 0.0, 0.01]), np.eye(3) * 1e-4)
+        g.add_measurement(t, g._pred + 0.01, np.eye(3) * 0.01)
+        pose, cov = g.estimate()
+        sizes.append(g.solver.smoother.getFactors().size())
+    assert np.all(np.isfinite(pose)) and np.all(np.isfinite(cov))
+    assert max(sizes[200:]) <= max(sizes[100:200])       # slots reused: no growth after the window fills
+    assert len(g.frames) == len(g.key_times) == 400 and g.n_keys == 400
+    assert len(list(g.frames)) == 40 and len(g.latency_ms) == 40
+    assert g.key_times[399] == pytest.approx(399 / 30) and g.key_times[-1] == g.key_times[399]
+    with pytest.raises(IndexError, match="no longer kept"):
+        g.key_times[0]
+    tail = Tail(2)
+    for x in "abc":
+        tail.append(x)
+    assert (len(tail), tail[1], tail[2], tail[-2], list(tail)) == (3, "b", "c", "b", ["b", "c"])
+
+
+def test_localizer_bridges_a_blind_spell_as_a_gap(rec_path, tmp_path):
+    """Through the real Localizer: 0.4 s of black frames (longer than ``pf.gap_min_s``) are flagged
+    frame by frame, the covariance grows on every one of them, nothing is NaN, and the first good frame
+    starts a new VO chain (no step across the spell)."""
+    from fgloc.config import load_config
+    from fgloc.localizer import Localizer
+
+    out = apply_faults(rec_path, tmp_path / "blk", ["black:start=10,count=12"], progress=False)
+    rec = read_recording(out)
+    cfg = load_config(None, [])
+    assert 12 / FPS > cfg.pf.gap_min_s
+    loc = Localizer(cfg, rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma)
+    ests = [loc.process(f.image, f.t) for f in rec.frames()]
+    assert all(np.all(np.isfinite(e.pose)) and np.all(np.isfinite(e.cov)) for e in ests)
+    assert all(e.events and e.events[0].startswith("black") for e in ests[10:22])
+    sig = np.array([np.trace(e.cov[:2, :2]) for e in ests])
+    assert np.all(np.diff(sig[9:22]) > 0)                  # grows on every blind frame
+    assert ests[22].odometry is None and ests[23].odometry is not None

@@ -58,7 +58,7 @@ def test_per_region_adaptation_for_cameras_exposed_differently():
     assert (one[:, :100] > 0).sum() == 0  # a single threshold for both loses the dark camera's line
     both = det.mask(img, regions=regions)
     assert _iou(both, _truth()) > 0.85
-    assert det.last_gains[0] < 0.5 < 1.0 < det.last_gains[1]
+    assert det.last_gains[0] < 0.5 and det.last_gains[1] > 1.0
 
 
 @pytest.mark.parametrize("shade", [0.45, 0.6])
@@ -70,7 +70,7 @@ def test_shadow_keeps_its_paint(shade):
     img = img.astype(np.uint8)
     plain = LaneDetector(LaneConfig(shading_window_px=0)).mask(img)
     assert (plain[160:] > 0).mean() < 0.02  # the shadowed lines are (almost) gone
-    mask = LaneDetector(LaneConfig()).mask(img)
+    mask = LaneDetector(LaneConfig(shading_window_px=60)).mask(img)
     assert _iou(mask, _truth()) > 0.85
     off_paint = (mask > 0) & ~_truth()  # grain specks, most at the hard shadow edge (measured 1.4-2.2 %)
     assert off_paint.sum() < 0.03 * _truth().sum()
@@ -106,7 +106,7 @@ def test_duckietown_preset_separates_the_colours():
     det = LaneDetector(LaneConfig(preset="duckietown", blur_sigma_px=0))
     masks = det.masks(img)
     assert set(masks) == {"white", "yellow", "red"}
-    cols = lambda m: np.unique(np.nonzero(m[:140])[1])  # noqa: E731
+    cols = lambda m: np.unique(np.nonzero(m[:140])[1])
     assert cols(masks["white"]).tolist() == list(range(20, 30))
     assert cols(masks["yellow"]).tolist() == list(range(100, 106))
     assert np.unique(np.nonzero(masks["red"])[0]).tolist() == list(range(150, 160))
@@ -177,8 +177,7 @@ def test_duckietown_tape_positions(frame):
     rec = read_recording(data_path("duckietown-autobot04"))
     grid = BevGrid(0.12, 0.72, 0.3, 0.002)
     warper = BevWarper(rec.camera, grid)
-    lanes = LaneConfig(preset="duckietown", shading_window_px=0)  # as configs/duckietown.yaml (evenly lit hall)
-    masks = LaneDetector(lanes).masks(warper.warp(rec.source.read(frame)), warper.valid)
+    masks = LaneDetector(LaneConfig(preset="duckietown")).masks(warper.warp(rec.source.read(frame)), warper.valid)
     near = slice(150, 300)
     _, ycols = np.nonzero(masks["yellow"][near])
     _, wcols = np.nonzero(masks["white"][near])

@@ -384,3 +384,44 @@ def test_simulated_straight_turn_and_stop_recovered(sim_oval):
         assert np.abs(err[sel, 2]).max() < np.radians(0.2), kind
     end = between_(gt[-1], traj.poses[-1])
     assert np.hypot(end[0], end[1]) < 0.03 and abs(end[2]) < np.radians(0.2), end
+
+
+@pytest.mark.parametrize("error_deg", [0.0, 1.5, -2.0])
+def test_keyframe_pitch_measures_a_mounting_error(texture, error_deg):
+    """Both frames seen by a camera pitched ``error_deg`` more than its model (a bump moved it), the
+    second one with 0.3 deg of vibration on top: the keyframe pitch estimate finds the mounting error
+    within 0.2 deg (the per-frame tilt fit alone cannot see it: both frames are bent alike)."""
+    cam, d = kart_camera(), np.radians(error_deg)
+    delta = np.array([0.6, 0.0, 0.02])
+    p0 = np.array([0.0, 0.0, 0.3])
+    vo = VisualOdometry(OdometryConfig(frontend="lk"), GRID, cam)
+    vo.step(render_tilted(texture, p0, cam, d, 0.0), 0.0)
+    s = vo.step(render_tilted(texture, compose(p0, delta), cam, d + np.radians(0.3), 0.0), 0.1)
+    assert s.ok, s.status
+    assert abs(np.degrees(s.keyframe_pitch) - error_deg) < 0.2, np.degrees(s.keyframe_pitch)
+    assert 0 < np.degrees(s.keyframe_pitch_std) < 0.3
+
+
+def test_keep_out_ignores_a_static_occluder(texture):
+    """An occluder standing still in the BEV (a vehicle ahead, moving with us) over most of the view:
+    its features read as standing still; with ``keep_out`` of its region as ``avoid`` the motion is right."""
+    delta = np.array([0.25, 0.0, 0.0])
+    p0 = np.array([0.0, 0.0, 0.3])
+    box = np.zeros(GRID.shape, bool)
+    box[:220, 40:260] = True
+    still = render(texture, np.array([3.0, 2.0, 1.0]))  # the vehicle's textured back, the same in every frame
+    frames = []
+    for pose in (p0, compose(p0, delta)):
+        img = render(texture, pose)
+        img[box] = still[box]
+        frames.append(img)
+    errs = {}
+    for avoid in (None, box):
+        vo = VisualOdometry(OdometryConfig(frontend="lk"), GRID)
+        keep_out = None if avoid is None else vo.keep_out(avoid)
+        vo.step(frames[0], 0.0, avoid=keep_out)
+        s = vo.step(frames[1], 0.1, avoid=keep_out)
+        errs[avoid is not None] = np.abs(s.delta[:2] - delta[:2]).max() if s.ok else np.inf
+    assert errs[True] < 0.01 and errs[False] > 0.1, errs
+    grown = vo.keep_out(box)
+    assert grown[box].all() and grown.sum() > box.sum()

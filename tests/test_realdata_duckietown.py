@@ -14,9 +14,9 @@ import math
 
 import numpy as np
 import pytest
+from conftest import REPO, data_path
 from typer.testing import CliRunner
 
-from conftest import REPO, data_path
 from fgloc.cli import app
 from fgloc.formats.recording import read_recording
 
@@ -92,7 +92,9 @@ def test_realdata_suite_and_configs_load():
     from fgloc.config import load_config
     from fgloc.suite import load_suite
     suite = load_suite(REPO / "eval" / "suites" / "realdata.yaml")
-    assert [j["name"] for j in suite["jobs"]] == ["duckietown", "duckietown-h089"]
+    assert [j["name"] for j in suite["jobs"]] == ["duckietown", "duckietown-h089", "duckietown-seed1",
+                                                  "duckietown-seed2"]
+    assert [j.get("set") for j in suite["jobs"][2:]] == [["odometry.seed=1"], ["odometry.seed=2"]]
     assert all(j["eval"] == {"exclude_y_below": 0.0} for j in suite["jobs"])
     duck, kitti = load_config(CONFIG), load_config(REPO / "configs" / "kitti.yaml")
     assert (duck.bev.x_max - duck.bev.x_min) / duck.bev.resolution == pytest.approx(240, abs=1e-6)
@@ -100,8 +102,8 @@ def test_realdata_suite_and_configs_load():
 
 
 def test_kitti_clip_odometry_drift(tmp_path):
-    """configs/kitti.yaml on the 51-frame KITTI 01 clip: measured 3.54 % translation drift over 10/20/40 m
-    segments, 2.7 deg/100 m, 0 failed steps (eval/realdata.py)."""
+    """configs/kitti.yaml on the 51-frame KITTI 01 clip: measured 3.12 % translation drift over 10/20/40 m
+    segments, 3.4 deg/100 m, 0 failed steps (eval/realdata.py; 3.54 % with the BEV out to 30 m)."""
     from fgloc.config import load_config
     from fgloc.odometry import dead_reckon, drift
     spec = importlib.util.spec_from_file_location("convert_kitti", REPO / "tools" / "convert_kitti.py")
@@ -111,5 +113,5 @@ def test_kitti_clip_odometry_drift(tmp_path):
     traj, summary = dead_reckon(rec, load_config(REPO / "configs" / "kitti.yaml"), progress=False)
     d = drift(traj, rec.groundtruth, lengths=(10.0, 20.0, 40.0))
     assert summary["failed_steps"] == 0
-    assert d["translation_pct"] < 4.5
+    assert d["translation_pct"] < 3.5
     assert d["heading_deg_per_100m"] < 10.0

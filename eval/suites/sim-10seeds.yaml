@@ -1,9 +1,10 @@
 # Issues 6 and 7: whole laps of the shipped map, realistic preset with the imprecise map, 10 seeds,
-# the paper's Kalman fusion vs online iSAM2 vs batch smoothing.
+# the paper's Kalman fusion vs online iSAM2 vs batch smoothing; the simulated kart's config (shadows divided out).
 # python eval/suite.py eval/suites/sim-10seeds.yaml --out results/suite-10seeds --publish docs/results/sim-10seeds
 name: 10 seeds, whole laps, realistic + imprecise map
 jobs:
 - name: lap-realistic-imprecise-s0
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic
@@ -15,6 +16,7 @@ jobs:
   - isam2
   - smooth
 - name: lap-realistic-imprecise-s1
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic
@@ -26,6 +28,7 @@ jobs:
   - isam2
   - smooth
 - name: lap-realistic-imprecise-s2
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic
@@ -37,6 +40,7 @@ jobs:
   - isam2
   - smooth
 - name: lap-realistic-imprecise-s3
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic
@@ -48,6 +52,7 @@ jobs:
   - isam2
   - smooth
 - name: lap-realistic-imprecise-s4
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic
@@ -59,6 +64,7 @@ jobs:
   - isam2
   - smooth
 - name: lap-realistic-imprecise-s5
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic
@@ -70,6 +76,7 @@ jobs:
   - isam2
   - smooth
 - name: lap-realistic-imprecise-s6
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic
@@ -81,6 +88,7 @@ jobs:
   - isam2
   - smooth
 - name: lap-realistic-imprecise-s7
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic
@@ -92,6 +100,7 @@ jobs:
   - isam2
   - smooth
 - name: lap-realistic-imprecise-s8
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic
@@ -103,6 +112,7 @@ jobs:
   - isam2
   - smooth
 - name: lap-realistic-imprecise-s9
+  config: configs/sim-kart.yaml
   simulate:
     map: maps/rdw-practice
     conditions: realistic

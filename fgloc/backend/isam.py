@@ -13,8 +13,15 @@ Three solvers behind one interface (config ``backend.online_solver``), measured 
   stored when ``a`` was the newest key; the smoothed marginal would count the newer factors twice.
   Bounded state count, but a latency spike at every re-base.
 - ``isam2_full``: plain ISAM2 over the whole run, no window (unbounded; the accuracy reference).
+
+Memory over long runs: ISAM2 reuses the slots of marginalised factors (``findUnusedFactorSlots``;
+otherwise its factor list grows by an empty slot per marginalised factor, ~0.2 kB a frame), and the
+bookkeeping of :class:`~fgloc.backend.graph.GraphBackend` (frame records, key times, update latencies)
+keeps only its newest :data:`HISTORY` entries, so an hour at 30 fps holds what a minute does.
 """
 from __future__ import annotations
+
+from collections import deque
 
 import gtsam
 import numpy as np
@@ -23,12 +30,40 @@ from gtsam.symbol_shorthand import X
 from ..config import BackendConfig
 from .graph import GraphBackend, local_to_map_cov, to_array
 
+HISTORY = 10_000  # frames / keys / updates of bookkeeping an online back end keeps (a window is far shorter)
+
 
 def isam2_params(cfg: BackendConfig) -> gtsam.ISAM2Params:
     params = gtsam.ISAM2Params()
     params.setRelinearizeThreshold(cfg.relinearize_threshold)
     params.relinearizeSkip = cfg.relinearize_skip
+    params.findUnusedFactorSlots = True  # a sliding window removes factors: reuse their slots (steady memory)
     return params
+
+
+class Tail:
+    """An append-only sequence that keeps only its newest ``keep`` items. ``len()`` and indices count
+    every item ever appended (so key indices stay valid); indexing an item no longer kept raises."""
+
+    def __init__(self, keep: int = HISTORY):
+        self._items: deque = deque(maxlen=keep)
+        self._n = 0
+
+    def append(self, item) -> None:
+        self._items.append(item)
+        self._n += 1
+
+    def __len__(self) -> int:
+        return self._n
+
+    def __getitem__(self, i: int):
+        j = i if i < 0 else i - (self._n - len(self._items))
+        if not -len(self._items) <= j < len(self._items):
+            raise IndexError(f"item {i} of {self._n} is no longer kept (the newest {len(self._items)} are)")
+        return self._items[j]
+
+    def __iter__(self):
+        return iter(self._items)
 
 
 class FixedLagSolver:
@@ -106,11 +141,15 @@ class OnlineGraph(GraphBackend):
     """iSAM2 sliding-window back end (the ``isam2`` back end): see the module doc for the solvers.
 
     ``estimate()`` returns the current pose with the map-frame marginal covariance of the current key
-    (composed with the odometry since, for non-key frames); ``latency_stats()`` the update latency.
+    (composed with the odometry since, for non-key frames); ``latency_stats()`` the update latency
+    (of the newest ``history`` updates). Frame records and key times are kept for the newest
+    ``history`` only (the batch back end keeps them all, for its smoothed trajectory).
     """
 
-    def __init__(self, cfg: BackendConfig | None = None):
+    def __init__(self, cfg: BackendConfig | None = None, history: int = HISTORY):
         super().__init__(cfg)
+        self.frames, self.key_times = Tail(history), Tail(history)
+        self.latency_ms, self.cpu_ms = deque(maxlen=history), deque(maxlen=history)
         kind = self.cfg.online_solver
         if self.cfg.window_unit == "keys" and self.cfg.window < 2:
             raise ValueError(f"backend.window={self.cfg.window} keys: needs at least 2 so odometry has both ends")

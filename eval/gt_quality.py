@@ -1,0 +1,93 @@
+"""Checks of a ground truth against itself and against the camera clock, for the real-data diagnosis.
+
+* :func:`gt_consistent`: a planar robot drives where it points, so a GT heading far from the direction of
+  the GT's own motion marks a GT error (on the Duckietown run: each watchtower segment starts with its
+  heading sweeping through 100 deg in 0.7 s while the robot drives straight).
+  :func:`heading_vs_motion_mae` is how far the two agree elsewhere.
+* :func:`clock_offset`: the offset (s) to add to camera timestamps to put them on the GT clock, where the
+  heading change of the visual odometry over short windows best correlates with the GT's (yaw is the VO's
+  most accurate output and needs no map or scale).
+* :func:`diagnostic_summary`: a trajectory scored on the GT clock, without the inconsistent GT poses.
+
+The checks only use the GT and the VO, never a localisation result, so scoring with them cannot favour a
+back end.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from fgloc.geometry import wrap_angle
+
+
+def _heading_minus_motion(gt, chord: int, min_chord_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Per GT sample: (heading - direction of the chord ``chord`` samples either side, rad; chord long enough)."""
+    p = gt.poses
+    i = np.arange(len(p))
+    a, b = np.clip(i - chord, 0, len(p) - 1), np.clip(i + chord, 0, len(p) - 1)
+    d = p[b, :2] - p[a, :2]
+    return wrap_angle(p[:, 2] - np.arctan2(d[:, 1], d[:, 0])), np.hypot(d[:, 0], d[:, 1]) >= min_chord_m
+
+
+def heading_vs_motion_mae(gt, keep_fn=None, max_angle: float = np.radians(30.0), chord: int = 2,
+                          min_chord_m: float = 0.01) -> float:
+    """Mean |GT heading - GT motion direction| (rad) over the GT samples that pass :func:`gt_consistent`
+    (and ``keep_fn(poses)``): how well the GT's rotation and its positions agree. For a differential drive
+    tracked at its axle the two are the same, so this is the scale below which a heading error measured
+    against this GT means little (a tracked point off the axle adds ``atan(omega d / v)``)."""
+    e, long_enough = _heading_minus_motion(gt, chord, min_chord_m)
+    use = long_enough & (np.abs(e) <= max_angle)
+    if keep_fn is not None:
+        use &= np.asarray(keep_fn(gt.poses), bool)
+    return float(np.mean(np.abs(e[use])))
+
+
+def gt_consistent(gt, t: np.ndarray, max_angle: float = np.radians(30.0), chord: int = 2,
+                  min_chord_m: float = 0.01) -> np.ndarray:
+    """(len(t),) bool: at each time the nearest GT pose's heading is within ``max_angle`` (rad) of the
+    direction of the GT chord ``chord`` samples either side (True where the chord is under ``min_chord_m``,
+    i.e. the robot stands or turns on the spot)."""
+    e, long_enough = _heading_minus_motion(gt, chord, min_chord_m)
+    ok = ~long_enough | (np.abs(e) <= max_angle)
+    n = len(ok)
+    j = np.clip(np.searchsorted(gt.t, t), 1, n - 1)
+    j -= (t - gt.t[j - 1]) < (gt.t[j] - t)  # nearest sample
+    return ok[j]
+
+
+def clock_offset(vo, gt, keep_fn=None, window: float = 0.3, search: float = 0.5, step: float = 0.01
+                 ) -> tuple[float, float]:
+    """(offset s, correlation): camera time + offset = GT time, maximising the correlation of the heading
+    change over ``window`` s of the trajectory ``vo`` (dead-reckoned VO) and of ``gt``, searched within
+    +-``search`` s. ``keep_fn(gt_poses) -> bool`` drops windows starting at excluded GT poses."""
+    yv, yg = np.unwrap(vo.poses[:, 2]), np.unwrap(gt.poses[:, 2])
+    t = vo.t[(vo.t + window <= vo.t[-1])]
+    dv = np.interp(t + window, vo.t, yv) - np.interp(t, vo.t, yv)
+    best = (0.0, -np.inf)
+    for off in np.arange(-search, search + step / 2, step):
+        ta = t + off
+        j = np.clip(np.searchsorted(gt.t, ta), 1, len(gt.t) - 1)
+        use = (gt.t[j] - gt.t[j - 1] < 0.2) & (ta >= gt.t[0]) & (ta + window <= gt.t[-1])
+        if keep_fn is not None:
+            use &= np.asarray(keep_fn(gt.poses[j]), bool)
+        dg = np.interp(ta + window, gt.t, yg) - np.interp(ta, gt.t, yg)
+        if use.sum() > 10:
+            c = float(np.corrcoef(dv[use], dg[use])[0, 1])
+            if c > best[1]:
+                best = (float(off), c)
+    return best
+
+
+def diagnostic_summary(est, gt, offset: float, exclude_y_below: float | None = 0.0,
+                       consistent_only: bool = True) -> dict:
+    """:func:`fgloc.metrics.summarize_association` of ``est`` (camera clock) scored on the GT clock
+    (``est.t + offset``), without GT poses below ``exclude_y_below`` and, with ``consistent_only``, without
+    GT poses that fail :func:`gt_consistent`."""
+    from fgloc.formats.trajectory import Trajectory
+    from fgloc.metrics import associate, summarize_association
+
+    shifted = Trajectory(est.t + offset, est.poses, est.cov)
+    a = associate(shifted, gt)
+    keep = np.ones(len(a), bool) if exclude_y_below is None else a.gt[:, 1] >= exclude_y_below
+    if consistent_only:
+        keep &= gt_consistent(gt, a.t)
+    return summarize_association(a, keep=keep)

@@ -1,0 +1,69 @@
+"""eval/gt_quality.py: the GT self-consistency mask and the camera-to-GT clock offset, on synthetic
+trajectories with a known answer and on the Duckietown watchtower GT (skipped without the data)."""
+from __future__ import annotations
+
+import importlib.util
+
+import numpy as np
+import pytest
+from conftest import REPO, data_path
+
+from fgloc.formats.camera import read_camera
+from fgloc.formats.recording import read_recording
+from fgloc.formats.trajectory import Trajectory
+
+
+def _gq():
+    spec = importlib.util.spec_from_file_location("gt_quality", REPO / "eval" / "gt_quality.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _wiggle(t: np.ndarray, shift: float = 0.0) -> Trajectory:
+    """A robot driving 0.3 m/s with its heading swinging +-0.4 rad at 0.7 Hz, the path integrated."""
+    yaw = 0.4 * np.sin(2 * np.pi * 0.7 * (t + shift)) + 0.2 * (t + shift)
+    dt = np.gradient(t)
+    xy = np.cumsum(0.3 * dt[:, None] * np.column_stack([np.cos(yaw), np.sin(yaw)]), axis=0)
+    return Trajectory(t, np.column_stack([xy, yaw]))
+
+
+def test_clock_offset_recovers_a_known_latency():
+    gt = _wiggle(np.arange(0.0, 20.0, 1 / 15))
+    cam_t = np.arange(1.0, 19.0, 1 / 30)
+    vo = _wiggle(cam_t, shift=-0.12)    # camera stamps 0.12 s late: what it saw at t happened at t - 0.12
+    off, corr = _gq().clock_offset(vo, gt)
+    assert off == pytest.approx(-0.12, abs=0.011)
+    assert corr > 0.99
+    off0, _ = _gq().clock_offset(_wiggle(cam_t), gt)
+    assert off0 == pytest.approx(0.0, abs=0.011)
+
+
+def test_gt_consistent_flags_a_heading_that_disagrees_with_the_motion():
+    gt = _wiggle(np.arange(0.0, 10.0, 1 / 15))
+    bad = gt.poses.copy()
+    bad[60:70, 2] += 1.5                # a 10-sample heading transient
+    t = gt.t[::3]
+    ok = _gq().gt_consistent(Trajectory(gt.t, bad), t)
+    assert _gq().gt_consistent(gt, t).all()
+    flagged = t[~ok]
+    assert len(flagged) >= 3 and flagged.min() >= gt.t[58] and flagged.max() <= gt.t[71]
+
+
+def test_duckietown_gt_segment_starts_are_inconsistent_and_the_camera_lags():
+    """Measured: 48 of 816 frames fail the check, all within 0.5 s after a watchtower segment start
+    (about every 9.93 s); the camera clock is 0.09 s behind the GT (VO yaw rate vs GT, corr 0.80)."""
+    from fgloc.config import load_config
+    from fgloc.odometry import dead_reckon
+    rec = read_recording(data_path("duckietown-autobot04"))
+    gq = _gq()
+    ok = gq.gt_consistent(rec.groundtruth, rec.timestamps)
+    assert 20 <= (~ok).sum() <= 80
+    gaps = rec.groundtruth.t[1:][np.diff(rec.groundtruth.t) > 0.3]  # segment boundaries
+    t_bad = rec.timestamps[~ok]
+    assert np.all(np.min(np.abs(t_bad[:, None] - np.r_[rec.groundtruth.t[0], gaps][None]), axis=1) < 0.7)
+    cfg = load_config(REPO / "configs" / "duckietown.yaml")
+    rec.camera = read_camera(REPO / "configs" / "cameras" / "duckietown-autobot04.yaml")
+    vo, _ = dead_reckon(rec, cfg, max_frames=200, progress=False)
+    off, corr = gq.clock_offset(vo, rec.groundtruth, keep_fn=lambda p: p[:, 1] >= 0.0)
+    assert -0.15 <= off <= -0.04 and corr > 0.7
