@@ -43,6 +43,7 @@ odometry:
   min_spread_px: 10.0  # smaller RMS spread of inliers = degenerate, failed step
   estimate_tilt: true  # fit each frame's camera pitch/roll vibration with the motion (needs the camera's extrinsics)
   tilt_prior_deg: 0.5  # prior std of that tilt, deg
+  restart_after_gap: true  # start a new VO chain at the first usable frame after a gap of at least pf.gap_min_s (dropped frames, a blind spell: VO cannot bridge that far); false where a gap is only a timestamp stall of consecutive images (configs/duckietown.yaml)
   pitch_monitor: true  # estimate the keyframe camera's own pitch error each step and, when its median over pitch_monitor_window steps passes pitch_monitor_deg, rebuild the BEV with the corrected pitch (a bump re-mounted the camera); needs estimate_tilt. Off where the BEV motion is not rigid for the camera (configs/duckietown.yaml: the estimate sits 6 deg off there and the correction loses the run)
   pitch_monitor_deg: 1.0  # pitch monitor: median pitch error that triggers, deg
   pitch_monitor_window: 20  # pitch monitor: VO steps in the median

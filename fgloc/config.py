@@ -85,6 +85,10 @@ class OdometryConfig(Section):
     estimate_tilt: bool = Field(True, description="fit each frame's camera pitch/roll vibration with the motion "
                                 "(needs the camera's extrinsics)")
     tilt_prior_deg: float = Field(0.5, gt=0, description="prior std of that tilt, deg")
+    restart_after_gap: bool = Field(
+        True, description="start a new VO chain at the first usable frame after a gap of at least pf.gap_min_s "
+        "(dropped frames, a blind spell: VO cannot bridge that far); false where a gap is only a timestamp stall "
+        "of consecutive images (configs/duckietown.yaml)")
     pitch_monitor: bool = Field(
         True, description="estimate the keyframe camera's own pitch error each step and, when its median over "
         "pitch_monitor_window steps passes pitch_monitor_deg, rebuild the BEV with the corrected pitch (a bump "

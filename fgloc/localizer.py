@@ -162,7 +162,8 @@ class Localizer:
             return PoseEstimate(t, *self._start, events=list(check.events), dropped=True)
         if not check.use_image:                                                 # blind: motion guess only
             return self._blind(t, list(check.events))
-        if self._seen_t is not None and t - self._seen_t >= self.config.pf.gap_min_s:
+        if (self.config.odometry.restart_after_gap and self._seen_t is not None
+                and t - self._seen_t >= self.config.pf.gap_min_s):
             self.vo.reset()                                                     # after a gap: a new VO chain
         self._seen_t = t
         bev = self.warper.warp(frame)                                           # undistort + warp to BEV
