@@ -1,13 +1,15 @@
 """Map-building benchmark on simulated laps of the shipped map (issue 8's "done when" figures).
 
     OMP_NUM_THREADS=1 python eval/bench_mapping.py [--laps 3] [--fps 30] [--seed 1] [--data /tmp/fgloc-mapping]
-        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600] [--set section.key=value ...]
+        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600] [--config eval/mapping_sim.yaml]
+        [--set section.key=value ...]
 
 Renders ``--laps`` laps of ``maps/rdw-practice`` (route lap-left, realistic preset) into ``--data`` once and
-reuses them. Builds the map anchored at the start pose and prints: closures proposed / accepted /
-rejected, the planted false candidate, the closure nearest each lap crossing, trajectory error vs GT
-before / after, and the chamfer distance between the built and the true paint (both directions) in
-the start-pose frame - plus, to tell the error sources apart, the same distance for the map accumulated
+reuses them. Prints how the VO's relative-pose error grows with node distance (the evidence for the
+pose-graph noise of ``--config``, default eval/mapping_sim.yaml). Builds the map anchored at the start
+pose and prints: closures proposed / accepted / rejected, the planted false candidate, the closure
+nearest each lap crossing, trajectory error vs GT before / after, and the chamfer distance between the
+built and the true paint (both directions) in the start-pose frame - plus, to tell the error sources apart, the same distance for the map accumulated
 on the GT poses (lane masks only) and on the optimised poses rigidly aligned to GT (map shape only).
 ``--compare-icp`` re-verifies every candidate with each registration and prints accepted counts and the
 error of the verified relative poses against GT. ``--localize N`` localises N frames of a fresh lap
@@ -31,8 +33,16 @@ from fgloc.formats.maps import LaneMap, read_map
 from fgloc.formats.recording import read_recording
 from fgloc.formats.trajectory import Trajectory
 from fgloc.geometry import between, compose
-from fgloc.mapping import accumulate, build_map, chamfer_summary, paint_distances, track_recording, write_build
-from fgloc.mapping.accumulate import lane_map_from_probability
+from fgloc.mapping import (
+    accumulate,
+    build_map,
+    chamfer_summary,
+    odometry_error_growth,
+    paint_distances,
+    track_recording,
+    write_build,
+)
+from fgloc.mapping.accumulate import lane_map_from_probability, within_range
 from fgloc.mapping.build import map_grid_for
 from fgloc.mapping.loops import verify
 from fgloc.metrics import align_se2, associate, interpolate_poses
@@ -61,7 +71,7 @@ def chamfer_line(label: str, built: LaneMap, observed, truth: LaneMap) -> dict:
 def map_on(poses, tracks, cfg) -> tuple[LaneMap, np.ndarray]:
     bev, mc = BevGrid.from_config(cfg.bev), cfg.mapping
     grid = map_grid_for(poses, bev, mc.resolution, mc.margin_m)
-    seen = [tr.seen for tr in tracks for _ in range(len(tr.t))]
+    seen = [within_range(tr.seen, bev, mc.max_range_m) for tr in tracks for _ in range(len(tr.t))]
     masks = [m for tr in tracks for m in tr.masks]
     acc = accumulate(grid, bev, poses, masks, seen)
     prob = acc.probability(mc.min_observations)
@@ -86,6 +96,14 @@ def lap_crossings(result, gt: Trajectory, laps: float) -> None:
             print(f"  lap crossing {k} (s = {k * lap:.0f} m): {len(near)} accepted closures within 15 % of a lap; "
                   f"nearest at s = {s[best['b_node']]:.0f} m, error vs GT {100 * np.hypot(*err[:2]):.1f} cm "
                   f"{np.degrees(abs(err[2])):.2f} deg")
+
+
+def vo_error_growth(track, gt: Trajectory) -> None:
+    g, _ = interpolate_poses(gt.t, gt.poses, track.t)
+    print("VO relative-pose error vs GT over k graph nodes (std; sets the odometry sigmas):")
+    for r in odometry_error_growth(track.odometry, g):
+        print(f"  k {r['steps']:4d} ({r['path_m']:5.1f} m): longitudinal {100 * r['long_std_m']:5.1f} cm, "
+              f"lateral {100 * r['lat_std_m']:5.1f} cm, heading {np.degrees(r['yaw_std_rad']):.3f} deg")
 
 
 def compare_icp(result, gt: Trajectory, cfg) -> None:
@@ -133,13 +151,15 @@ def main() -> None:
     ap.add_argument("--localize", type=int, default=0, help="frames of a fresh lap to localise on both maps")
     ap.add_argument("--cache", type=Path, default=None, help="pickle of the VO + masks pass: reused when present "
                     "(to try mapping settings without re-running the front end)")
+    ap.add_argument("--config", type=Path, default=REPO / "eval" / "mapping_sim.yaml",
+                    help="mapping config (the pose-graph noise calibrated on these laps)")
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--duckietown", action="store_true", help="only the real Duckietown run")
     args = ap.parse_args()
     if args.duckietown:
         duckietown(args.cache)
         return
-    cfg = load_config(None, [f"mapping.frame_step={max(1, round(args.fps / 10))}", *args.set])
+    cfg = load_config(args.config, [f"mapping.frame_step={max(1, round(args.fps / 10))}", *args.set])
     rec = recording(args.data / f"{args.route}-{args.laps:g}laps-{args.fps:g}fps-{args.seed}", args.laps, args.fps,
                     args.seed, args.route)
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
@@ -151,6 +171,7 @@ def main() -> None:
         if args.cache is not None:
             args.cache.write_bytes(pickle.dumps(track))
     t1 = time.perf_counter()
+    vo_error_growth(track, rec.groundtruth)
     result = build_map([track], cfg, anchor="start", progress=False)
     t2 = time.perf_counter()
     r = result.report

@@ -3,12 +3,13 @@
 #       --config eval/mapping_duckietown.yaml --camera configs/cameras/duckietown-autobot04.yaml
 # Every length of the mapping section is the kart default scaled to the robot (about 1/10).
 bev: {x_min: 0.1, x_max: 0.6, y_max: 0.25, resolution: 0.002}
-lanes: {preset: duckietown, shading_window_px: 0}  # evenly lit hall (see configs/duckietown.yaml)
+lanes: {preset: duckietown}
 mapping:
   resolution: 0.005
   frame_step: 2
   margin_m: 0.2
   valid_erode_px: 4
+  max_range_m: 0.3                 # map only the near BEV (0.1-0.3 m): on GT poses median 3.0 -> 2.0 cm
   odometry_sigma_xy_per_m: 0.1     # this VO drifts about 10 % (metric scale about 12 % large)
   odometry_sigma_yaw_per_m: 0.05
   odometry_sigma_floor: [0.0005, 0.002]

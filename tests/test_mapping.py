@@ -21,10 +21,11 @@ from fgloc.mapping import (
     accumulate,
     build_map,
     chamfer_summary,
+    odometry_error_growth,
     paint_distances,
     write_build,
 )
-from fgloc.mapping.accumulate import observed_region
+from fgloc.mapping.accumulate import observed_region, within_range
 from fgloc.mapping.loops import Candidate, path_length, verify
 from fgloc.mapping.posegraph import Closure, optimise
 
@@ -125,6 +126,24 @@ def test_accumulation_recovers_paint_and_washes_out_speckles():
     assert s["truth_to_built_p95_m"] <= 0.05
 
 
+def test_within_range_keeps_only_the_near_bev():
+    seen = observed_region(None, BEV.shape)
+    assert within_range(seen, BEV, None) is seen
+    near = within_range(seen, BEV, 4.0)
+    x = BEV.x_max - (np.arange(BEV.shape[0]) + 0.5) * BEV.resolution  # vehicle x of each BEV row
+    assert np.all(near[x <= 4.0] == 1) and np.all(near[x > 4.0] == 0)
+    # accumulated from the origin, a cross bar 3 m ahead is mapped and one 6 m ahead is not even observed
+    mask = np.zeros(BEV.shape, np.uint8)
+    for ahead in (3.0, 6.0):
+        mask[np.abs(x - ahead) < 0.1] = 255
+    grid = MapGrid((0.0, -4.0), 0.02, (400, 500))
+    acc = accumulate(grid, BEV, np.zeros((1, 3)), [mask], [near])
+    px = lambda xy: np.rint(grid.pixel_from_frame()[:2] @ [xy[0], xy[1], 1]).astype(int)
+    (c3, r3), (c6, r6) = px((3.0, 0.0)), px((6.0, 0.0))
+    assert acc.hits[r3, c3] > 0.5 and acc.obs[r3, c3] > 0.5
+    assert acc.obs[r6, c6] == 0 and acc.hits[r6, c6] == 0
+
+
 def test_paint_distance_of_a_shifted_map():
     m = drawn_map(loop_path())
     shifted = LaneMap(m.image, m.resolution, (m.origin[0] + 0.06, m.origin[1]))  # 3 px east
@@ -179,6 +198,24 @@ def test_pose_graph_closure_removes_drift_and_ignores_a_false_closure():
     cauchy = cfg.model_copy(update={"robust_kernel": "cauchy"})
     opt_c, _ = optimise(odo, rec, prior, good, cauchy)
     assert np.hypot(*(opt_c[-1, :2] - true[-1, :2])) > 0.5 * end_before
+
+
+def test_odometry_error_growth_tells_jitter_from_a_random_walk():
+    rng = np.random.default_rng(5)
+    true = np.concatenate([square_chain(), square_chain()[1:]])  # 200 steps of 1 m
+    jitter = true + np.column_stack([np.zeros((len(true), 2)), rng.normal(0, 0.002, len(true))])  # does not add up
+    walk = [true[0]]  # every step's heading error stays in all later poses
+    for k in range(1, len(true)):
+        d = between(true[k - 1], true[k]) + np.array([0.0, 0.0, rng.normal(0, 0.002)])
+        walk.append(compose(walk[-1], d))
+    j = {r["steps"]: r for r in odometry_error_growth(jitter, true, (1, 4, 16, 64))}
+    w = {r["steps"]: r for r in odometry_error_growth(np.array(walk), true, (1, 4, 16, 64))}
+    assert j[1]["path_m"] == pytest.approx(1.0) and j[64]["path_m"] == pytest.approx(64.0)
+    assert j[1]["yaw_std_rad"] == pytest.approx(0.002 * np.sqrt(2), rel=0.2)
+    assert j[64]["yaw_std_rad"] == pytest.approx(j[1]["yaw_std_rad"], rel=0.3)  # jitter: flat
+    assert w[64]["yaw_std_rad"] > 4 * w[1]["yaw_std_rad"]  # random walk: ~ sqrt(64) = 8x
+    assert w[64]["lat_std_m"] > 4 * j[64]["lat_std_m"]  # and the heading walk bends the path sideways
+    assert [r["steps"] for r in odometry_error_growth(jitter, true, (1, 10 ** 6))] == [1]
 
 
 @pytest.fixture(scope="module")

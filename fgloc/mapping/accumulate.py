@@ -97,6 +97,15 @@ def observed_region(valid: np.ndarray | None, shape: tuple[int, int], erode_px: 
     return v.astype(np.float32)
 
 
+def within_range(seen: np.ndarray, bev: BevGrid, max_range_m: float | None) -> np.ndarray:
+    """``seen`` (H, W) with the BEV rows farther ahead than ``max_range_m`` zeroed (None: unchanged): the
+    near BEV is the sharpest and the least sensitive to a camera-pitch or calibration error."""
+    if max_range_m is None:
+        return seen
+    x = bev.x_max - (np.arange(bev.shape[0]) + 0.5) * bev.resolution  # row 0 = far edge
+    return (seen * (x <= max_range_m)[:, None]).astype(np.float32)
+
+
 def accumulate(grid: MapGrid, bev: BevGrid, poses: np.ndarray, masks, seen) -> LaneAccumulator:
     """Accumulate ``masks[k]`` at ``poses[k]`` (N, 3) on ``grid``; ``seen[k]``: each frame's observed region."""
     acc = LaneAccumulator(grid, bev)

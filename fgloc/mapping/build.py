@@ -4,7 +4,8 @@ Per recording: VO dead reckoning (:func:`fgloc.odometry.dead_reckon`, from the s
 at the start, else re-based to the identity), and the BEV lane mask of every ``frame_step``-th frame
 (the graph's nodes). Keyframe submaps give loop-closure candidates inside and across recordings; the
 verified ones become robust between factors; Levenberg-Marquardt corrects the poses; the masks are
-accumulated again on the corrected poses into the map (``P(paint)``), thresholded into ``lanes.png``.
+accumulated again on the corrected poses into the map (``P(paint)``; only the BEV within
+``mapping.max_range_m`` ahead when set), thresholded into ``lanes.png``.
 """
 from __future__ import annotations
 
@@ -22,7 +23,15 @@ from ..formats.maps import LaneMap, write_map
 from ..formats.recording import Recording
 from ..formats.trajectory import Trajectory, write_tum
 from ..geometry import compose, inverse, transform_points
-from .accumulate import MapGrid, PackedMasks, accumulate, bev_footprint, lane_map_from_probability, observed_region
+from .accumulate import (
+    MapGrid,
+    PackedMasks,
+    accumulate,
+    bev_footprint,
+    lane_map_from_probability,
+    observed_region,
+    within_range,
+)
 from .loops import Candidate, Submap, Verification, build_submaps, find_candidates, planted_candidate, verify
 from .posegraph import Closure, closure_residuals, optimise
 
@@ -139,7 +148,8 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
     gnc = iter(graph.pop("gnc_weights"))
 
     grid = map_grid_for(optimised, bev, resolution or mc.resolution, mc.margin_m)
-    acc = accumulate(grid, bev, optimised, masks, [seen[r] for r in recording])
+    near = [within_range(v, bev, mc.max_range_m) for v in seen]  # the map; submaps match on all of it
+    acc = accumulate(grid, bev, optimised, masks, [near[r] for r in recording])
     prob = acc.probability(mc.min_observations)
     lanes = lane_map_from_probability(prob, grid, mc.paint_threshold)
     graph["closure_gnc_weights"] = [next(gnc) if v.accepted and not c.planted else None

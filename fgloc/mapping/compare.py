@@ -1,10 +1,13 @@
-"""Built map against a reference map: chamfer distance between their paint pixels, both directions."""
+"""Built map against a reference map: chamfer distance between their paint pixels, both directions; and
+how the odometry's relative-pose error grows with the distance between graph nodes (to set the pose
+graph's odometry noise from a run with ground truth)."""
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
 from ..formats.maps import LaneMap
+from ..geometry import between
 
 
 def _distance_to_paint(m: LaneMap, threshold: int) -> np.ndarray:
@@ -45,3 +48,23 @@ def chamfer_summary(d: dict[str, np.ndarray]) -> dict[str, float]:
         out[f"{k}_p95_m"] = float(np.percentile(v, 95)) if len(v) else float("nan")
         out[f"{k}_n"] = len(v)
     return out
+
+
+def odometry_error_growth(odometry: np.ndarray, truth: np.ndarray, steps=(1, 4, 16, 64, 256)) -> list[dict]:
+    """Per node gap k in ``steps``: the error of the odometry's relative pose from node i to node i + k
+    against the truth's, over every i (both (N, 3), same nodes). Rows: k, mean path between (m), std of
+    the longitudinal / lateral error (m, in node i + k's frame) and of the heading error (rad). A random
+    walk grows as sqrt(k); a keyframe VO's heading error hardly grows at all (its per-frame jitter does
+    not add up), which is what the graph's odometry sigmas have to say."""
+    rows = []
+    for k in steps:
+        if k >= len(odometry):
+            break
+        i = np.arange(len(odometry) - k)
+        e = between(between(truth[i], truth[i + k]), between(odometry[i], odometry[i + k]))
+        d = np.linalg.norm(np.diff(truth[:, :2], axis=0), axis=1)
+        path = np.concatenate([[0.0], np.cumsum(d)])
+        rows.append({"steps": int(k), "path_m": float(np.mean(path[i + k] - path[i])),
+                     "long_std_m": float(e[:, 0].std()), "lat_std_m": float(e[:, 1].std()),
+                     "yaw_std_rad": float(e[:, 2].std())})
+    return rows
