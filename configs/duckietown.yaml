@@ -43,3 +43,5 @@ backend:
   odometry_fallback_xy: 0.01
 mapping:
   resolution: 0.005
+monitor:
+  detect_occluders: false  # the plain dark floor reads as "occluded" on 79 of 816 frames; with the check: kalman lost, isam2 lateral MAE 4.9 cm; without: 3.0 / 3.0 cm

@@ -292,6 +292,15 @@ class OutputConfig(Section):
     results_dir: str = Field("results", description="parent folder of timestamped results folders")
 
 
+class MonitorConfig(Section):
+    """Per-frame fault checks (fgloc.faults.FrameMonitor) in the Localizer."""
+
+    detect_occluders: bool = Field(
+        True, description="treat a large textureless region of the road ahead as an occluder (kept out of VO, "
+        "no PF update that frame); false where the floor itself is plain (configs/duckietown.yaml: 79 of 816 "
+        "real frames were flagged)")
+
+
 class PipelineConfig(Section):
     bev: BevConfig = BevConfig()
     lanes: LaneConfig = LaneConfig()
@@ -300,6 +309,7 @@ class PipelineConfig(Section):
     kalman: KalmanConfig = KalmanConfig()
     backend: BackendConfig = BackendConfig()
     mapping: MappingConfig = MappingConfig()
+    monitor: MonitorConfig = MonitorConfig()
     output: OutputConfig = OutputConfig()
 
 

@@ -232,9 +232,10 @@ class FrameMonitor:
     occluder's region is returned, for the Localizer to mask out) unless ``occluded_usable=False``."""
 
     def __init__(self, history: int = 30, gap_factor: float = 1.5, blur_ratio: float = 0.3,
-                 occluded_usable: bool = True):
+                 occluded_usable: bool = True, detect_occluders: bool = True):
         self.history, self.gap_factor, self.blur_ratio = history, gap_factor, blur_ratio
         self.occluded_usable = occluded_usable
+        self.detect_occluders = detect_occluders  # False: a textureless view is no fault (a plain floor)
         self.t_prev: float | None = None
         self.dts: list[float] = []
         self.sharp: list[float] = []
@@ -256,9 +257,13 @@ class FrameMonitor:
         self.last_quality = q
         if q.ok:
             self.sharp = (self.sharp + [q.sharpness])[-self.history:]
+        problems = q.problems
+        if not self.detect_occluders:
+            problems = tuple(p for p in problems if not p.startswith("occluded"))
+            return FrameCheck(tuple(events) + problems, True, q.usable, None)
         usable = q.usable if self.occluded_usable else q.ok
         occluded = occluder_region(q, image.shape[:2]) if usable and q.occluded else None
-        return FrameCheck(tuple(events) + q.problems, True, usable, occluded)
+        return FrameCheck(tuple(events) + problems, True, usable, occluded)
 
 
 # --- injection ------------------------------------------------------------------------------------

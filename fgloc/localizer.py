@@ -138,7 +138,7 @@ class Localizer:
         self._start = (np.asarray(start_pose, float), np.diag(sigma ** 2))
         self._started = False
         self._last: PoseEstimate | None = None
-        self.monitor = FrameMonitor()  # time gaps and black / overexposed / blurred / occluded frames
+        self.monitor = FrameMonitor(detect_occluders=config.monitor.detect_occluders)  # gaps, bad/occluded frames
         o = config.odometry  # a camera pitch that jumped (a bump): the BEV is rebuilt
         self.pitch = PitchMonitor(o.pitch_monitor_window, o.pitch_monitor_deg) if o.pitch_monitor else None
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)

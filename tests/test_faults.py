@@ -126,6 +126,10 @@ def test_occluder_region_is_masked_not_blinded(rec_path, tmp_path):
     outside = _pixel_ground(CAM, max_range=10.0)[1]                  # the ground the BEV sees
     outside[max(v0 - 12, 0):, max(u0 - 12, 0):u1 + 12] = False
     assert region[outside].mean() < 0.02                             # textured road and paint stay
+    plain = FrameMonitor(detect_occluders=False)  # a plain floor: no occluder check at all
+    for k in range(6):
+        p = plain.check(rec[k].image, rec[k].t)
+    assert p.occluded is None and p.use_image and not any(e.startswith("occluded") for e in p.events)
 
 
 def test_pixel_ground_matches_projection():
