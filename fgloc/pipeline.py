@@ -89,7 +89,7 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
     stats = {"frames": 0, "skipped_frames": [], "vo_failed": 0, "pf_skipped": 0, "multimodal": 0,
              "non_finite": 0, "frame_errors": 0, "dropped": 0, "interrupted": False}
     snapshots, next_snap = [], -math.inf
-    pf_sigmas: list[np.ndarray] = []  # the particle cloud's spread (vehicle frame) after each update
+    pf_sum, pf_n = np.zeros(3), 0  # the particle cloud's spread (vehicle frame) after each update: a running sum
     t_start = time.perf_counter()
     online = "online" if smooth else "trajectory"
     with TrajectoryWriter(out / f"{online}.tum", header=f"fgloc localize {rec.name} backend={loc.backend_kind}") as w, \
@@ -117,7 +117,7 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
                 stats["pf_skipped"] += int(est.pf is not None and not est.pf.updated)
                 stats["multimodal"] += int(est.pf is not None and est.pf.multimodal)
                 if est.pf is not None and est.pf.updated:
-                    pf_sigmas.append(est.pf.sigma_vehicle)
+                    pf_sum, pf_n = pf_sum + est.pf.sigma_vehicle, pf_n + 1
                 if frame.t >= next_snap:
                     snapshots.append(_snapshot(loc, frame.t, cfg.pf.n_particles))
                     next_snap = frame.t + SNAPSHOT_EVERY_S
@@ -131,9 +131,8 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
     summary = {"recording": str(rec.root), "backend": loc.backend_kind, **stats,
                "seconds": elapsed, "fps": stats["frames"] / elapsed if elapsed > 0 else math.nan,
                "stage_ms": loc.timer.mean_ms()}
-    if pf_sigmas:  # the particle spread (the paper's Figure 9 quantities), mean over the updated frames
-        summary["pf_spread"] = dict(zip(("longitudinal_m", "lateral_m", "heading_rad"),
-                                        map(float, np.mean(pf_sigmas, axis=0))))
+    if pf_n:  # the particle spread (the paper's Figure 9 quantities), mean over the updated frames
+        summary["pf_spread"] = dict(zip(("longitudinal_m", "lateral_m", "heading_rad"), map(float, pf_sum / pf_n)))
     if snapshots:
         from .plots import write_particles
         write_particles(out / "particles.npz", snapshots)
