@@ -53,11 +53,14 @@ def route_poses(route: np.ndarray, n: int, s0: float, step: float) -> np.ndarray
 
 
 def ms(f, reps: int) -> float:
+    """Median ms of ``reps`` calls (after one warm-up): robust to other jobs on a shared machine."""
     f()
-    t0 = time.perf_counter()
+    times = []
     for _ in range(reps):
+        t0 = time.perf_counter()
         f()
-    return (time.perf_counter() - t0) / reps * 1e3
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times)) * 1e3
 
 
 def timing(reps: int = 20) -> None:
@@ -66,10 +69,12 @@ def timing(reps: int = 20) -> None:
     route = next(iter(lane_map.routes.values())).points
     pose = route_poses(route, 1, 30.0, 0.1)[0]
     rng = np.random.default_rng(0)
-    poses = pose + rng.standard_normal((200, 3)) * [0.3, 0.3, 0.05]
+    # a tracking cloud (the 10-seed suite's PF spread: 4 cm, 0.010 rad) and a wide one (after a gap)
+    poses = pose + rng.standard_normal((200, 3)) * [0.04, 0.04, 0.01]
+    wide = pose + rng.standard_normal((200, 3)) * [0.3, 0.3, 0.05]
     mask = ((MapViews(lane_map, grid).render(pose[None])[0] > 0.5) & valid).astype(np.uint8) * 255
     print(f"map {lane_map.image.shape[1]}x{lane_map.image.shape[0]} px, 200 particles, one thread; ms/frame")
-    print(f"{'view':>8} {'similarity':>10} {'render':>7} {'hog':>6} {'weights':>8} {'resample':>9} {'update':>7}")
+    print(f"{'view':>8} {'similarity':>10} {'render':>7} {'hog':>6} {'weights':>8} {'resample':>9} {'update':>7} {'wide':>7}")
     for shape, cell, sim in [((64, 128), 8, "hog-l2"), ((64, 128), 8, "chamfer"), ((32, 64), 4, "hog-l2"),
                              ((32, 64), 4, "chamfer"), ((32, 64), 8, "hog-l2")]:
         cfg = ParticleConfig(view_shape=shape, hog_cell=cell, similarity=sim, n_init=200, recovery=False)
@@ -86,11 +91,12 @@ def timing(reps: int = 20) -> None:
         w /= w.sum()
         t_rs = ms(lambda: poses[systematic_resample(w, 200, rng)], reps)
 
-        def full_update():
-            pf.poses, pf.weights = poses.copy(), np.full(200, 1 / 200)
+        def full_update(cloud):
+            pf.poses, pf.weights = cloud.copy(), np.full(200, 1 / 200)
             pf.update(mask, valid)
-        t_up = ms(full_update, reps)
-        print(f"{shape[0]}x{shape[1]:<4} {sim + f'/c{cell}':>10} {t_render:7.2f} {t_hog:6.2f} {t_w:8.2f} {t_rs:9.3f} {t_up:7.2f}")
+        t_up, t_wide = ms(lambda: full_update(poses), reps), ms(lambda: full_update(wide), reps)
+        print(f"{shape[0]}x{shape[1]:<4} {sim + f'/c{cell}':>10} {t_render:7.2f} {t_hog:6.2f} {t_w:8.2f} {t_rs:9.3f} "
+              f"{t_up:7.2f} {t_wide:7.2f}")
 
 
 def similarity(frames: int = 300) -> None:

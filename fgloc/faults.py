@@ -184,9 +184,9 @@ def frame_quality(image: np.ndarray, reference_sharpness: float | None = None, b
     saturated = float(np.count_nonzero(g >= 250)) / g.size
     dark = float(np.count_nonzero(g <= 10)) / g.size
     road = g[h // 2:]
-    sharpness = float(cv2.Laplacian(road, cv2.CV_32F).var())
-    f = g.astype(np.float32)
-    flat_map = cv2.blur(f * f, (5, 5)) - cv2.blur(f, (5, 5)) ** 2 < flat_std ** 2
+    sharpness = float(cv2.meanStdDev(cv2.Laplacian(road, cv2.CV_32F))[1][0, 0] ** 2)
+    mean5 = cv2.boxFilter(g, cv2.CV_32F, (5, 5))  # local variance = E[g^2] - E[g]^2 over 5x5 windows
+    flat_map = cv2.sqrBoxFilter(g, cv2.CV_32F, (5, 5)) - mean5 * mean5 < flat_std ** 2
     flat = float(np.count_nonzero(flat_map[h // 4:, w // 4: 3 * w // 4])) / ((h - h // 4) * (3 * w // 4 - w // 4))
     problems = []
     if mean < black_mean or dark > dark_fraction:

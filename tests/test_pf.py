@@ -137,6 +137,19 @@ def test_view_at_the_true_pose_matches_the_observation(track, valid):
     assert np.corrcoef(obs.ravel(), v.ravel())[0, 1] > 0.97
 
 
+def test_observe_matches_a_full_size_blur_of_the_mask(track, valid):
+    # observe() area-shrinks before it blurs (cheaper): same result as blurring at full size, within
+    # 1 % of full scale away from the BEV's border (where the blur's border rule differs)
+    pose = drive(track.routes["lap"].points, 1, s0=4.0)[0]
+    views = MapViews(track, GRID, (32, 64), valid, blur_m=0.05)  # sigma 4.5 BEV px: shrunk by 2 first
+    mask = observe(track, pose, valid, np.random.default_rng(0), dropout=0.1)
+    m = cv2.GaussianBlur(mask.astype(np.float32) / 255.0, (0, 0), views.sigma_m / GRID.resolution)
+    ref = cv2.resize(m, (64, 32), interpolation=cv2.INTER_LINEAR) * views.valid
+    got = views.observe(mask)
+    assert ref.max() > 0.3
+    assert np.abs(got - ref)[2:-2, 2:-2].max() < 0.01 * ref.max() + 1e-3
+
+
 # -- HOG --------------------------------------------------------------------------------------------------
 def reference_hog(img: np.ndarray, p: HogParams) -> np.ndarray:
     """Straightforward HOG: loops over cells and blocks (the textbook description)."""
@@ -385,6 +398,12 @@ def test_multimodal_cloud_is_flagged_and_reports_the_heavier_mode(track):
     assert est.pose[0] == pytest.approx(10.0, abs=0.02)  # the 300-particle mode, not the 11.2 m average
     pf.init([10.0, 5.0, 0.0], [0.5, 0.5, 0.1])
     assert not pf.estimate().multimodal
+    # at the edge of what counts as two modes (1.05 m apart, 16 % of the weight in one): still found,
+    # so the variance gate that skips the 2-means on tight clouds does not hide it
+    pf.init([10.0, 5.0, 0.0], [0.005, 0.005, 0.001])
+    pf.poses[:80, 0] += 1.05
+    est = pf.estimate()
+    assert est.multimodal and est.pose[0] == pytest.approx(10.0, abs=0.01)
 
 
 def test_bad_inputs_have_clear_errors(track):

@@ -289,8 +289,12 @@ class ParticleFilter:
         n_eff = float(1.0 / np.sum(w ** 2))
         mean, cov = weighted_pose_stats(self.poses, w)
         multimodal = False
-        lab, cw = two_modes(self.poses[:, :2], w)
-        if cw.min() >= self.cfg.multimodal_min_weight:
+        # Two modes of weights >= m whose centres are d apart hold at least m (1 - m) d^2 of the cloud's
+        # positional variance (law of total variance): a tighter cloud cannot have them, skip the 2-means.
+        m_w, d_min = self.cfg.multimodal_min_weight, self.cfg.multimodal_separation_m
+        possible = np.trace(cov[:2, :2]) >= m_w * (1.0 - m_w) * d_min ** 2
+        lab, cw = two_modes(self.poses[:, :2], w) if possible else (None, np.zeros(2))
+        if possible and cw.min() >= m_w:
             k = int(np.argmax(cw))
             stats = [weighted_pose_stats(self.poses[lab == j], w[lab == j]) for j in (0, 1)]
             sep = np.linalg.norm(stats[0][0][:2] - stats[1][0][:2])

@@ -63,28 +63,27 @@ class MapViews:
                 raise ValueError(f"valid mask shape {valid.shape} != BEV grid shape {grid.shape}")
             # A view pixel counts as seen when most of the BEV pixels it covers are seen.
             self.valid = cv2.resize(valid.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA) > 0.5
+        X, Y = np.meshgrid(xs, ys, indexing="ij")  # (1, x, y) of every view pixel, row-major
+        self._pixels_1xy = np.stack([np.ones(X.size), X.ravel(), Y.ravel()]).astype(np.float32)
         self._valid_f = self.valid.astype(np.float32)
         self._valid_scaled = self._valid_f / np.float32(255.0)
 
     def sample_maps(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Stacked sampling grids ``(N*h, w)`` float32 map (col, row) for ``cv2.remap``.
 
-        A view pixel (i, j) sits at vehicle (x_i, y_j), so its map pixel is an affine function of x_i
-        plus one of y_j: built as an (N, h, 1) + (N, 1, w) broadcast sum (one pass over the output).
+        A view pixel at vehicle (x, y) has map col = a + b x + c y (and row alike) with (a, b, c) set by
+        the pose: both grids are one (2N, 3) @ (3, h*w) float32 product with the pixels' (1, x, y).
         """
         poses = np.asarray(poses, np.float64).reshape(-1, 3)
-        c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-        xs, ys = self.xs[None], self.ys[None]
+        c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
         A = self.raster_from_world
-        # world x = px + c*x_i - s*y_j ; world y = py + s*x_i + c*y_j ; col = A00*wx + A02 ; row = A11*wy + A12
-        col_i = (A[0, 0] * (poses[:, 0:1] + c * xs) + A[0, 2]).astype(np.float32)   # (N, h)
-        col_j = (-A[0, 0] * s * ys).astype(np.float32)                             # (N, w)
-        row_i = (A[1, 1] * (poses[:, 1:2] + s * xs) + A[1, 2]).astype(np.float32)
-        row_j = (A[1, 1] * c * ys).astype(np.float32)
+        # world x = px + c*x - s*y ; world y = py + s*x + c*y ; col = A00*wx + A02 ; row = A11*wy + A12
+        coef = np.empty((2, len(poses), 3), np.float32)
+        coef[0] = np.stack([A[0, 0] * poses[:, 0] + A[0, 2], A[0, 0] * c, -A[0, 0] * s], 1)
+        coef[1] = np.stack([A[1, 1] * poses[:, 1] + A[1, 2], A[1, 1] * s, A[1, 1] * c], 1)
+        grids = coef.reshape(-1, 3) @ self._pixels_1xy
         w = self.shape[1]
-        col = (col_i[:, :, None] + col_j[:, None, :]).reshape(-1, w)
-        row = (row_i[:, :, None] + row_j[:, None, :]).reshape(-1, w)
-        return col, row
+        return grids[:len(poses)].reshape(-1, w), grids[len(poses):].reshape(-1, w)
 
     def render(self, poses: np.ndarray) -> np.ndarray:
         """(N, h, w) float32 views in [0, 1] for poses (N, 3); off-map and unseen pixels are 0."""
@@ -108,8 +107,15 @@ class MapViews:
         if mask.dtype == np.uint8:
             m *= 1.0 / 255.0
         sig_px = self.sigma_m / self.grid.resolution
+        # Cheaper than blurring at full size: area-shrink by g <= sigma / 2 first (a g-box, variance
+        # (g^2 - 1) / 12 px^2, taken off the blur's), then blur at the shrunk size.
+        H, W = m.shape
+        g = max([k for k in range(1, max(1, int(sig_px / 2)) + 1) if H % k == 0 and W % k == 0])
+        if g > 1:
+            m = cv2.resize(m, (W // g, H // g), interpolation=cv2.INTER_AREA)
+            sig_px = np.sqrt(max(sig_px ** 2 - (g * g - 1) / 12.0, 0.0)) / g
         if sig_px > 0.3:
             m = cv2.GaussianBlur(m, (0, 0), sig_px)
         h, w = self.shape
-        m = cv2.resize(m, (w, h), interpolation=cv2.INTER_LINEAR) if (h, w) != self.grid.shape else m
+        m = cv2.resize(m, (w, h), interpolation=cv2.INTER_LINEAR) if (h, w) != m.shape else m
         return m * self._valid_f
