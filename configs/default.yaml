@@ -172,6 +172,8 @@ mapping:
 # Per-frame fault checks (fgloc.faults.FrameMonitor) in the Localizer.
 monitor:
   detect_occluders: true  # treat a large textureless region of the road ahead as an occluder (kept out of VO, no PF update that frame); false where the floor itself is plain (configs/duckietown.yaml: 79 of 816 real frames were flagged)
+  no_paint_s: 3.0  # log when no lane paint has been seen for this long (the PF coasts on odometry) and again when paint is back; the simulated lap has natural stretches of 2 s)
+  gated_run: 5  # this many PF poses in a row refused by the back end's gate (inconsistent with the odometry) are logged as a map / lane-mask disagreement (single refusals happen on clean laps)
 # Results folders and logging.
 output:
   results_dir: results  # parent folder of timestamped results folders

@@ -299,6 +299,12 @@ class MonitorConfig(Section):
         True, description="treat a large textureless region of the road ahead as an occluder (kept out of VO, "
         "no PF update that frame); false where the floor itself is plain (configs/duckietown.yaml: 79 of 816 "
         "real frames were flagged)")
+    no_paint_s: float = Field(
+        3.0, gt=0, description="log when no lane paint has been seen for this long (the PF coasts on odometry) "
+        "and again when paint is back; the simulated lap has natural stretches of 2 s)")
+    gated_run: int = Field(
+        5, ge=1, description="this many PF poses in a row refused by the back end's gate (inconsistent with the "
+        "odometry) are logged as a map / lane-mask disagreement (single refusals happen on clean laps)")
 
 
 class PipelineConfig(Section):

@@ -148,6 +148,8 @@ class Localizer:
         b = config.backend  # the map's own error: reported, never fused (it does not average out)
         self.map_cov = np.diag([b.map_sigma_xy ** 2, b.map_sigma_xy ** 2, b.map_sigma_yaw ** 2])
         self.timer = StageTimer()
+        self._gated_run = 0  # consecutive PF poses the back end's gate refused
+        self._no_paint_t, self._no_paint_logged = None, False  # first frame of a run without paint
 
     def _backends(self):
         return (self.backend,) if self.batch is None else (self.backend, self.batch)
@@ -184,6 +186,7 @@ class Localizer:
             self._move(t, step)                                                 # VO step, or a guess
         self.timer.lap("predict")
         prior = self.pf.estimate()                                              # cloud before this mask
+        health = self._health()
         pf_est = self.pf.update(mask, self.warper.valid) if occluder is None else prior  # HOG weights, resampling
         self.timer.lap("pf")
         if pf_est.updated and not pf_est.multimodal:                            # PF cloud -> pose factor
@@ -195,9 +198,45 @@ class Localizer:
         pose, cov = self.backend.estimate()                                     # fused estimate
         if self._pf_in_trouble(pf_est, cov):
             self.pf.recenter(pose, cov)                                         # graph pulls the PF back
+        events += self._health_events(t, health, pf_est, occluder is None and not pf_est.updated)                          # map / mask disagreements
         self.timer.lap("backend")
         self._last = PoseEstimate(t, pose, cov + self.map_cov, pf_est, step, events)
         return self._last
+
+    def _health(self) -> tuple[int, int, int]:
+        """Counters whose change this frame is an event: PF searches started and adopted, gated factors."""
+        return self.pf.n_challenges, self.pf.n_recoveries, getattr(self.backend, "n_gated", 0)
+
+    def _health_events(self, t: float, before: tuple[int, int, int], pf_est: PfEstimate,
+                       no_paint: bool) -> list[str]:
+        """What the measurement side says this frame about the map: no paint in view for a while, the
+        paint has matched the map badly for a while (a wrong or missing stretch of map, or a wrong lane
+        mask), the PF relocalised, or the back end refused the PF's pose as inconsistent with the odometry."""
+        challenges, recoveries, gated = self._health()
+        events = []
+        if not no_paint:                                         # paint seen (or an occluded frame)
+            if self._no_paint_t is not None and self._no_paint_logged:
+                events.append(f"lane paint back after {t - self._no_paint_t:.1f} s without")
+            self._no_paint_t, self._no_paint_logged = None, False
+        elif self._no_paint_t is None:
+            self._no_paint_t = t
+        elif not self._no_paint_logged and t - self._no_paint_t >= self.config.monitor.no_paint_s:
+            events.append(f"no lane paint seen for {t - self._no_paint_t:.1f} s: the particles coast on odometry")
+            self._no_paint_logged = True
+        if challenges > before[0]:
+            events.append(f"lane paint matched the map badly for {self.config.pf.recovery_patience} updates "
+                          f"(best score {pf_est.best_score:.2f}, usual {self.pf.score_reference:.2f}): map or lane "
+                          "mask wrong here? searching along the routes")
+        if recoveries > before[1]:
+            events.append("particle filter relocalised: the search along the routes matched better")
+        if gated > before[2]:
+            self._gated_run += 1
+            if self._gated_run % self.config.monitor.gated_run == 0:
+                events.append(f"PF pose disagreed with the odometry {self._gated_run} times in a row (outside the "
+                              "back end's gate, not fused): map or lane mask wrong here?")
+        elif pf_est.updated and not pf_est.multimodal:
+            self._gated_run = 0  # a PF pose was fused again
+        return events
 
     def _check_pitch(self, step: OdometryStep | None) -> list[str]:
         """Rebuild the BEV (and restart VO on it) when the camera's pitch has jumped; its event, if any."""

@@ -143,3 +143,32 @@ def test_localize_a_video_file(sim_clip, tmp_path):
     np.testing.assert_allclose(np.diff(traj.t), 1 / 30, atol=1e-4)  # stamped from the video's frame rate
     end = rec.groundtruth.poses[39]
     assert np.hypot(*(traj.poses[-1, :2] - end[:2])) < 0.5  # same drive, same place (m)
+
+
+def _events(folder, config_overrides=()):
+    """(frame index, event) of every event a Localizer run over ``folder`` logs."""
+    rec = read_recording(folder)
+    loc = Localizer(load_config(None, list(config_overrides)), rec.camera, rec.load_map(), rec.start_pose,
+                    rec.start_sigma)
+    return [(i, e) for i, f in enumerate(rec.frames()) for e in loc.process(f.image, f.t).events]
+
+
+def test_missing_paint_and_a_wrong_map_are_logged(sim_clip, tmp_path):
+    """Faults only the measurement side sees: a stretch without paint, and a stretch of map whose
+    lines are 0.5 m off (the PF's pose then disagrees with the odometry, so the gate refuses it)."""
+    from fgloc.faults import apply_faults, read_faults
+    clean = _events(sim_clip)
+    assert not [e for _, e in clean if "paint" in e or "odometry" in e], clean
+    # the clip has a natural 2 s stretch without paint in view (frames ~70-134): logged at 1 s ...
+    short = ["monitor.no_paint_s=1.0"]
+    natural = [i for i, e in _events(sim_clip, short) if e.startswith("no lane paint seen")]
+    assert len(natural) == 1
+    # ... and 0.5 s or more earlier when the paint before it is erased too
+    paint = apply_faults(sim_clip, tmp_path / "paint", ["paint:s=2.0,length=20"], progress=False)
+    first, last = read_faults(paint)["faults"][0]["frames"][0]
+    lost = [i for i, e in _events(paint, short) if e.startswith("no lane paint seen")]
+    assert len(lost) == 1 and first < lost[0] <= last and lost[0] <= natural[0] - 15, (lost, natural)
+    wrong = apply_faults(sim_clip, tmp_path / "wrong", ["map-wrong:s=2.0,length=10,shift=0.5"], progress=False)
+    first, last = read_faults(wrong)["faults"][0]["frames"][0]
+    hits = [i for i, e in _events(wrong) if "odometry" in e or "matched the map badly" in e]
+    assert hits and first <= hits[0] <= last, (hits, first, last)

@@ -212,6 +212,11 @@ class GraphBackend:
     def t(self) -> float | None:
         return self.frames[-1].t if self.frames else None
 
+    @property
+    def n_gated(self) -> int:
+        """Measurements rejected by the Mahalanobis gate so far (as :class:`KalmanBackend` counts them)."""
+        return self.stats.gated
+
     def add_prior(self, t: float, pose, cov) -> None:
         """Prior on the pose at ``t`` (map frame). The first call starts the graph; a later call at a new
         time starts a new key linked to nothing but this prior (relocalisation)."""

@@ -282,6 +282,11 @@ class ParticleFilter:
             self._bad = 0
         return est
 
+    @property
+    def score_reference(self) -> float | None:
+        """Running mean of the best score over good updates (what a bad update is measured against)."""
+        return self._score_ref
+
     def estimate(self, updated: bool = False, best_score: float = float("nan")) -> PfEstimate:
         """The current cloud summarised (of its heavier mode when it has two)."""
         self._need_init()
