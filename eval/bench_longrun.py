@@ -2,7 +2,9 @@
 steady per-frame time. One lap of the shipped map is rendered once and its frames looped with
 increasing timestamps; prints RSS (MB) and ms/frame of ``Localizer.process`` (wall time, and the
 process CPU time, which other processes on a shared machine disturb less) over a window at the start
-(after warm-up) and at the end, their ratios, and the position error to the looped ground truth.
+(after warm-up) and one in the last lap over the same frames of the loop (the same road, so the two
+differ only by the time run), their ratios, and the position error to the looped ground truth.
+OpenCV runs on one thread.
 
     OMP_NUM_THREADS=1 python eval/bench_longrun.py [--minutes 60] [--fps 30] [--window 300] [--backend isam2]
 
@@ -48,6 +50,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="config override section.key=value")
     ap.add_argument("--workdir", type=Path, default=None, help="keep / reuse the rendered lap here")
     args = ap.parse_args()
+    cv2.setNumThreads(1)  # one core, as the other benchmarks: OpenCV's pool would time the other core's load
     cfg = load_config(None, args.set)
     work = args.workdir or Path(tempfile.mkdtemp(prefix="fgloc-longrun-"))
     lap = work / f"lap-{args.route}-{args.fps:g}fps"
@@ -62,7 +65,12 @@ def main() -> None:
         raise SystemExit(f"--minutes {args.minutes} gives {n_total} frames: fewer than warm-up + two windows")
     gt = rec.groundtruth.poses[:n_lap]
     loc = Localizer(cfg, rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma, backend=args.backend)
-    windows = {"start": range(args.warmup, args.warmup + args.window), "end": range(n_total - args.window, n_total)}
+    # the end window drives the same stretch of the lap as the start window (same frames of the loop), so
+    # that the two differ only by how long the localizer has been running
+    end0 = args.warmup + (n_total - args.window - args.warmup) // n_lap * n_lap
+    if end0 == args.warmup:
+        raise SystemExit(f"--minutes {args.minutes} is less than one lap after the warm-up: nothing to compare")
+    windows = {"start": range(args.warmup, args.warmup + args.window), "end": range(end0, end0 + args.window)}
     ms, cpu, err = np.zeros(n_total), np.zeros(n_total), np.zeros(n_total)
     rss = {}
     every = max(int(args.report_every * 60 * args.fps), args.window)
@@ -86,7 +94,8 @@ def main() -> None:
               f"p95 {np.percentile(ms[sl], 95):.2f}; CPU {cpu[sl].mean():.2f}), RSS {rss[name]:7.1f} MB, error mean {err[sl].mean():.3f} m, "
               f"max {err[sl].max():.3f} m")
     s, e = (slice(w[0], w[-1] + 1) for w in windows.values())
-    print(f"end / start: ms/frame {ms[e].mean() / ms[s].mean():.3f} (CPU {cpu[e].mean() / cpu[s].mean():.3f}), "
+    print(f"end / start: ms/frame {ms[e].mean() / ms[s].mean():.3f} (median {np.median(ms[e]) / np.median(ms[s]):.3f}; "
+          f"CPU {cpu[e].mean() / cpu[s].mean():.3f}, median {np.median(cpu[e]) / np.median(cpu[s]):.3f}), "
           f"RSS {rss['end'] / rss['start']:.3f} "
           "(steady = within 10 %)")
 
