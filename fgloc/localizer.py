@@ -198,7 +198,8 @@ class Localizer:
         pose, cov = self.backend.estimate()                                     # fused estimate
         if self._pf_in_trouble(pf_est, cov):
             self.pf.recenter(pose, cov)                                         # graph pulls the PF back
-        events += self._health_events(t, health, pf_est, occluder is None and not pf_est.updated)                          # map / mask disagreements
+        no_paint = occluder is None and not pf_est.updated
+        events += self._health_events(t, health, pf_est, no_paint)             # map / mask disagreements
         self.timer.lap("backend")
         self._last = PoseEstimate(t, pose, cov + self.map_cov, pf_est, step, events)
         return self._last

@@ -334,7 +334,7 @@ class ParticleFilter:
         """Feedback from the back end: redraw ``recenter_fraction`` of the particles (the lightest) from
         N(pose, cov), map frame, each with the mean weight."""
         self._need_init()
-        k = int(round(self.cfg.recenter_fraction * len(self.poses)))
+        k = round(self.cfg.recenter_fraction * len(self.poses))
         if k == 0:
             return
         cov = np.asarray(cov, float).reshape(3, 3)
