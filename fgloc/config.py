@@ -96,6 +96,13 @@ class OdometryConfig(Section):
         "(configs/duckietown.yaml: the estimate sits 6 deg off there and the correction loses the run)")
     pitch_monitor_deg: float = Field(1.0, gt=0, description="pitch monitor: median pitch error that triggers, deg")
     pitch_monitor_window: int = Field(20, ge=2, description="pitch monitor: VO steps in the median")
+    road_pitch: bool = Field(
+        False, description="fit, with each step's motion, the pitch of the road ahead against the camera that both "
+        "frames share (a changing grade under the flat-road BEV stretches the step) and track it from step to step "
+        "(configs/kitti.yaml); needs estimate_tilt")
+    road_pitch_prior_deg: float = Field(0.5, gt=0, description="road pitch: prior std at the start of a chain, deg")
+    road_pitch_walk_deg: float = Field(0.03, gt=0, description="road pitch: random walk of the grade, deg per "
+                                       "square root of a metre driven")
     residual_floor_px: float = Field(0.3, ge=0, description="floor on the residual std used for the covariance, px")
     rel_sigma_long: float = Field(0.04, ge=0, description="extra longitudinal std per metre of the step (motion blur, "
                                   "heave, pitch-vs-translation ambiguity)")

@@ -59,6 +59,8 @@ class OdometryStep:
     tilt: np.ndarray | None = None  # (2,) fitted camera pitch, roll of this frame relative to the keyframe, rad
     keyframe_pitch: float = float("nan")      # the keyframe camera's own pitch error, rad (:func:`keyframe_pitch`)
     keyframe_pitch_std: float = float("nan")  # its standard deviation, rad (nan: not measured)
+    road_pitch: float = float("nan")      # pitch of the road ahead against the nominal camera, rad (odometry.road_pitch)
+    road_pitch_std: float = float("nan")  # its standard deviation, rad (nan: not tracked)
 
 
 @dataclass
@@ -90,6 +92,7 @@ class VisualOdometry:
         self.frontend = make_frontend(cfg)
         self.tilt = tilt_basis(camera) if cfg.estimate_tilt and camera is not None else None
         self.bend = pitch_bend(camera) if self.tilt is not None else None
+        self.road = ground_to_nominal(camera) if cfg.road_pitch and self.tilt is not None else None
         self.lk = isinstance(self.frontend, LKFrontend)
         self.rng = np.random.default_rng(cfg.seed)
         self._mask_cache: tuple | None = None
@@ -103,6 +106,7 @@ class VisualOdometry:
         self._alive: np.ndarray | None = None   # LK: which keyframe points are still tracked
         self._fails = 0
         self._rate: np.ndarray | None = None    # last good motion per second (LK prediction)
+        self._road_prior = (0.0, np.radians(self.cfg.road_pitch_prior_deg) ** 2)  # road pitch: mean, variance
 
     @property
     def keyframe_points(self) -> np.ndarray:
@@ -144,6 +148,9 @@ class VisualOdometry:
             self._last = _Last(img, t, pose, cov)
             self._fails = 0
             self._rate = step.delta / max(dt, 1e-6)
+            if np.isfinite(step.road_pitch):  # the grade may change as far on as the car drove
+                walk = np.radians(self.cfg.road_pitch_walk_deg) ** 2 * float(np.hypot(*step.delta[:2]))
+                self._road_prior = (step.road_pitch, step.road_pitch_std ** 2 + walk)
             if self.lk:
                 self._alive[:] = False
                 self._alive[idx[inl]] = True
@@ -240,6 +247,10 @@ class VisualOdometry:
             return failed("few_inliers", m, rms)
         if fit.spread < c.min_spread_px * res:
             return failed("degenerate", m, rms)
+        road = (np.nan, np.nan)
+        if self.road is not None:  # the motion on the road as it tilts ahead, its pitch tracked step by step
+            fit, road = road_pitch_fit(P[fit.inliers], Q[fit.inliers], fit, self.road, *self._road_prior,
+                                       np.radians(c.tilt_prior_deg), c.residual_floor_px * res)
         pose, cov = vehicle_motion(fit)  # the current frame in the keyframe
         pose[2] = wrap_angle(pose[2])
         cov = cov * c.cov_scale ** 2
@@ -268,7 +279,8 @@ class VisualOdometry:
             kp = keyframe_pitch(P[fit.inliers], Q[fit.inliers], fit, self.tilt, self.bend,
                                 np.radians(c.tilt_prior_deg), c.residual_floor_px * res)
         return (OdometryStep(t, dt, delta, dcov, m, True, "ok", n, rms, tilt=fit.tilt, keyframe_pitch=kp[0],
-                             keyframe_pitch_std=kp[1]), pose, cov, fit.inliers)
+                             keyframe_pitch_std=kp[1], road_pitch=road[0], road_pitch_std=road[1]),
+                pose, cov, fit.inliers)
 
 
 def keyframe_pitch(p: np.ndarray, q: np.ndarray, fit, basis, bend, tilt_prior: float, sigma_floor: float = 0.0,
@@ -311,6 +323,83 @@ def keyframe_pitch(p: np.ndarray, q: np.ndarray, fit, basis, bend, tilt_prior: f
         t, theta, tau, d = t + step[:2], theta + step[2], tau + step[3:3 + k], d + step[-1]
     var = sigma2 * np.linalg.inv(A)[-1, -1]
     return float(d), float(np.sqrt(max(var, 0.0)))
+
+
+def road_pitch_fit(p: np.ndarray, q: np.ndarray, fit, to_nominal, mean: float, var: float, tilt_prior: float,
+                   sigma_floor: float = 0.0, iterations: int = 3, eps: float = 1e-6):
+    """``fit`` (a :class:`~fgloc.vo.rigid.RigidFit` with pitch and roll tilt) refitted on its inlier pairs
+    ``p`` (keyframe) -> ``q`` (current frame), nominal BEV metres, with a pitch ``d`` of the ground
+    against the nominal camera that both frames share (prior ``N(mean, var)``, rad): ``(the refit with
+    the motion between the true ground points and its covariance, d and tilt marginalised, (d, std))``;
+    ``(fit, (nan, nan))`` where the system is singular. ``to_nominal``: :func:`ground_to_nominal`.
+
+    A road whose grade changes tilts the ground ahead against the car's own plane, for both frames of
+    a short step alike, and the flat-road BEV stretches or shrinks the step (configs/kitti.yaml). The
+    model: the true keyframe points ``X = to_nominal(d)^-1 p`` move rigidly to ``R X + t``, which the
+    current camera (pitched ``d`` plus its tilt ``tau``) sees at ``to_nominal(d + tau) (R X + t) = q``.
+    The residual is taken in the nominal BEV, where the feature noise is: measured on the corrected
+    ground (as :func:`keyframe_pitch` does), the fit would favour the pitch that shrinks the ground,
+    and with it the residuals (+1.1 deg at no pitch with 3 cm of noise through the KITTI camera,
+    tests/test_realdata_kitti_convert.py)."""
+    from dataclasses import replace
+
+    k = len(fit.tilt)  # pitch, roll
+    x0 = np.concatenate([fit.t, [fit.theta], fit.tilt, [mean]])
+    prior_mean = np.zeros(len(x0))
+    prior_mean[-1] = mean
+    info = np.zeros(len(x0))  # prior information per parameter (tilt: zero mean)
+    info[3:3 + k], info[-1] = 1.0 / tilt_prior ** 2, 1.0 / max(var, 1e-12)
+
+    def project(x):  # the true keyframe points, moved, and where the current camera shows them
+        X = _apply_homography(np.linalg.inv(to_nominal(x[-1], 0.0)), p)
+        c, s = np.cos(x[2]), np.sin(x[2])
+        y = X @ np.array([[c, s], [-s, c]]) + x[:2]
+        H = to_nominal(x[-1] + x[3], x[4] if k > 1 else 0.0)
+        return X, y, H, _apply_homography(H, y)
+
+    x = x0.copy()
+    for _ in range(iterations):
+        X, y, H, qh = project(x)
+        r = (qh - q).reshape(-1)
+        w = np.column_stack([y, np.ones(len(y))]) @ H[2]
+        Jy = (H[None, :2, :2] - qh[:, :, None] * H[None, 2:3, :2]) / w[:, None, None]  # d q / d y per point
+        J = np.empty((len(r), len(x)))
+        J[:, :2] = Jy.reshape(-1, 2)  # d y / d t is the identity
+        c, s = np.cos(x[2]), np.sin(x[2])
+        J[:, 2] = np.einsum("nab,nb->na", Jy, X @ np.array([[-s, c], [-c, -s]])).reshape(-1)
+        for i in range(3, len(x)):  # the angles: central differences
+            e = np.zeros(len(x))
+            e[i] = eps
+            J[:, i] = ((project(x + e)[3] - project(x - e)[3]) / (2 * eps)).reshape(-1)
+        sigma2 = max(float(r @ r) / max(len(r) - len(x), 1), sigma_floor ** 2, 1e-12)
+        A = J.T @ J + np.diag(info) * sigma2
+        g = J.T @ r + info * sigma2 * (x - prior_mean)
+        try:
+            x = x - np.linalg.solve(A, g)
+        except np.linalg.LinAlgError:
+            return fit, (float("nan"), float("nan"))
+    cov = sigma2 * np.linalg.inv(A)
+    refit = replace(fit, theta=float(x[2]), t=x[:2].copy(), tilt=x[3:3 + k].copy(), cov=cov[:3, :3])
+    return refit, (float(x[-1]), float(np.sqrt(max(cov[-1, -1], 0.0))))
+
+
+def ground_to_nominal(camera):
+    """For a camera with extrinsics: ``(d_pitch, d_roll) -> M`` (3x3), true ground point (vehicle metres,
+    homogeneous) -> the nominal BEV point where ``camera`` pitched and rolled that much more shows it
+    (:func:`~fgloc.camera.image_from_ground` of the tilted camera, built from the rotations directly:
+    the fit calls it some forty times a step). None where :func:`tilt_basis` is None."""
+    from .camera import R0, image_from_ground, rot_x, rot_y, rot_z
+
+    if camera is None or camera.extrinsics is None or camera.ground_homography is not None:
+        return None
+    ext, to_bev = camera.extrinsics, np.linalg.inv(image_from_ground(camera))
+    K, t_vc, yaw = np.asarray(camera.K, float), np.array([ext.x, ext.y, ext.z], float), rot_z(ext.yaw)
+
+    def to_nominal(a: float, b: float) -> np.ndarray:
+        R_cv = (yaw @ rot_y(ext.pitch + a) @ rot_x(ext.roll + b) @ R0).T
+        return to_bev @ K @ np.column_stack([R_cv[:, 0], R_cv[:, 1], -R_cv @ t_vc])
+
+    return to_nominal
 
 
 def _apply_homography(G: np.ndarray, x: np.ndarray) -> np.ndarray:
