@@ -14,6 +14,8 @@ bev:
   resolution: 0.002
 lanes:
   preset: duckietown
+  close_px: 11       # bridges 40 % of the gaps between the yellow centre dashes: the map's dashes (7.7 cm pitch) are not
+                     # the tape's (6.5-7 cm), and matched dash to dash they dragged the PF back into a lost run (odometry.seed=2)
 odometry:
   frontend: orb      # fgloc odometry on the real floor: after 15 s ORB has turned 183 deg (GT 179), lk 228
   max_translation: 0.15
@@ -26,7 +28,7 @@ pf:
   temperature: 0.05
   converged_spread_m: 0.05
   blur_m: 0.005
-  chamfer_truncate_m: 0.05
+  chamfer_truncate_m: 0.2  # a stop line 0.2 m off still pulls the cloud (0.05: no gradient, the PF ran past stop lines 0.2-0.7 m behind)
   motion_noise_min: [0.005, 0.003, 0.01]
   failed_step_sigma: [0.015, 0.005, 0.03]
   multimodal_separation_m: 0.1
@@ -41,6 +43,8 @@ backend:
   measurement_floor_xy: 0.002
   odometry_floor_xy: 0.0002
   odometry_fallback_xy: 0.01
+  gate_reset_after: 5  # 0.2 s of PF poses that agree with each other outside the gate: the graph is the lost one
+                       # (30: the graph stayed 0.3-0.4 m behind a right PF for 1 s after the first corner)
 mapping:
   resolution: 0.005
 monitor:

@@ -3,9 +3,10 @@ recording's first timestamp stall at frame 42->43, see docs/results/realdata/REA
 ``fgloc localize --camera-file`` with configs/duckietown.yaml, scored against the watchtower GT with GT
 y < 0 excluded; and tools/with_camera.py. Skips without the data.
 
-Measured (fgloc localize ... --max-frames 42, then fgloc eval --exclude-y-below 0): lateral MAE 0.0098 m,
-heading MAE 1.92 deg (0.034 rad), longitudinal RMSE 0.052 m, max position error 0.079 m (the estimate runs
-about 5 cm ahead of the watchtower GT)."""
+Measured (fgloc localize ... --max-frames 42, then fgloc eval --exclude-y-below 0): lateral MAE 0.0065 m,
+heading MAE 1.88 deg (0.033 rad), longitudinal RMSE 0.032 m, max position error 0.068 m (the estimate runs
+a few cm ahead of the watchtower GT). Further down: the first corner after the stall, the stop-line straight
+of frames 300-420 and the closed dashes, the three places the full run went wrong (issue 11)."""
 from __future__ import annotations
 
 import importlib.util
@@ -23,10 +24,15 @@ from fgloc.formats.recording import read_recording
 CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"
 CONFIG = REPO / "configs" / "duckietown.yaml"
 N_FRAMES = 42
-LATERAL_MAE_BOUND = 0.02       # m (measured 0.0098; issue-11 target 0.05)
-HEADING_MAE_BOUND = 0.05       # rad (measured 0.034; the issue-11 target)
-LONGITUDINAL_RMSE_BOUND = 0.10  # m (measured 0.052; issue-11 target 0.15)
-MAX_ERROR_BOUND = 0.15         # m (measured 0.079; the issue-11 "always within")
+LATERAL_MAE_BOUND = 0.02       # m (measured 0.0065; issue-11 target 0.05)
+HEADING_MAE_BOUND = 0.05       # rad (measured 0.033; the issue-11 target)
+LONGITUDINAL_RMSE_BOUND = 0.10  # m (measured 0.032; issue-11 target 0.15)
+MAX_ERROR_BOUND = 0.15         # m (measured 0.068; the issue-11 "always within")
+CORNER_FRAMES, AFTER_CORNER_FRAME = 130, 85
+AFTER_CORNER_MAX_ERROR = 0.10  # m: frames 85-130 (measured 0.041-0.044 over odometry.seed 0-2; 0.39 with gate_reset_after 30)
+STOP_LINE_FRAMES = (300, 420)
+STOP_LINE_MAX_ERROR = 0.35     # m (measured 0.15 / 0.30 / 0.30 over odometry.seed 0-2; 0.76 before, lost)
+DASH_FRAMES = (330, 345, 360, 470, 480)  # dashed centre tape in view
 
 
 def _with_camera():
@@ -86,6 +92,77 @@ def test_slice_errors_within_bounds(slice_run):
     assert math.radians(v["heading_deg"]["mae"]) < HEADING_MAE_BOUND
     assert v["longitudinal_m"]["rmse"] < LONGITUDINAL_RMSE_BOUND
     assert ate["max"] < MAX_ERROR_BOUND
+
+
+@pytest.fixture(scope="module")
+def corner_run(tmp_path_factory):
+    """The first 130 frames (the 0.8 s stall at 42->43, then the first left corner, frames 60-110)."""
+    src = data_path("duckietown-autobot04")
+    out = tmp_path_factory.mktemp("duck") / "corner"
+    res = CliRunner().invoke(app, ["localize", str(src), "--camera-file", str(CAMERA), "--config", str(CONFIG),
+                                   "--backend", "isam2", "--max-frames", str(CORNER_FRAMES), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def test_after_the_first_corner_the_graph_follows_the_map(corner_run):
+    """Across the stall the images show a few cm of motion where the GT moves 0.28 m: the estimate comes out of
+    it behind, and the first corner is where the map tells. The PF snaps there; the graph must follow it
+    (``backend.gate_reset_after``) instead of gating it out while it coasts on the odometry."""
+    from fgloc.formats.trajectory import read_tum
+    from fgloc.metrics import associate
+    rec = read_recording(data_path("duckietown-autobot04"))
+    a = associate(read_tum(corner_run / "trajectory.tum"), rec.groundtruth)
+    after = a.t >= rec.timestamps[AFTER_CORNER_FRAME]
+    err = np.hypot(*(a.est[after, :2] - a.gt[after, :2]).T)
+    assert after.sum() >= 0.9 * (CORNER_FRAMES - AFTER_CORNER_FRAME)
+    assert err.max() < AFTER_CORNER_MAX_ERROR
+
+
+def test_stop_line_straight_is_not_lost():
+    """From the GT pose at frame 300, frames 300-420: a straight along dashed centre tape into a stop line
+    (x 2.75 m, y 0.5 -> 1.7 m). Matched dash by dash against the map's wrong dash pitch, and with a chamfer
+    truncated short of the stop line's offset, the PF fell 0.75 m behind here on every VO seed."""
+    from fgloc.config import load_config
+    from fgloc.formats.camera import read_camera
+    from fgloc.localizer import Localizer
+    rec = read_recording(data_path("duckietown-autobot04"))
+    gt = rec.groundtruth
+    a, b = STOP_LINE_FRAMES
+    start = gt.poses[np.argmin(np.abs(gt.t - rec.timestamps[a]))]
+    loc = Localizer(load_config(CONFIG), read_camera(CAMERA), rec.load_map(), start, [0.03, 0.03, 0.05])
+    err = []
+    for frame in rec.frames(a, b):
+        est = loc.process(frame.image, frame.t)
+        err.append(np.hypot(*(est.pose[:2] - gt.poses[np.argmin(np.abs(gt.t - frame.t)), :2])))
+    assert max(err) < STOP_LINE_MAX_ERROR
+
+
+def test_dashed_centre_tape_reads_as_one_line():
+    """configs/duckietown.yaml closes the lane mask: along the dashed yellow tape (the raw mask has a 1.2-2 cm
+    gap every 6.5-7 cm, the map's dashes a 2 cm gap every 7.7 cm) the gaps shrink, so the dash pattern pulls
+    the PF along the road much less. Measured on the five frames: 186 gap px raw, 113 closed (close_px 15: 20)."""
+    from fgloc.bev import BevGrid, BevWarper
+    from fgloc.config import load_config
+    from fgloc.formats.camera import read_camera
+    from fgloc.lanes import LaneDetector
+    cfg = load_config(CONFIG)
+    rec = read_recording(data_path("duckietown-autobot04"))
+    grid = BevGrid.from_config(cfg.bev)
+    warper = BevWarper(read_camera(CAMERA), grid)
+    closed, raw = LaneDetector(cfg.lanes), LaneDetector(cfg.lanes.model_copy(update={"close_px": 0}))
+
+    def gap_px(det, bev):  # BEV rows without yellow between the first and last yellow row of the tape's band
+        m = det.masks(bev, warper.valid)["yellow"] > 0
+        c = int(np.argmax(np.convolve(m.sum(0), np.ones(15), "same")))
+        rows = m[:, max(0, c - 10):c + 10].any(1)
+        on = np.flatnonzero(rows)
+        return int((~rows[on[0]:on[-1] + 1]).sum())
+
+    bevs = [warper.warp(rec[i].image) for i in DASH_FRAMES]
+    n_raw, n_closed = sum(gap_px(raw, b) for b in bevs), sum(gap_px(closed, b) for b in bevs)
+    assert n_raw >= 100                 # the dashes are there to close (5 frames x 4-6 gaps x 6-10 px)
+    assert n_closed <= 0.7 * n_raw
 
 
 def test_realdata_suite_and_configs_load():
