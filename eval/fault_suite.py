@@ -3,6 +3,7 @@ localizer; prints per fault whether it was detected, whether localisation was lo
 and after it, the recovery distance, and whether the covariance grew while blind.
 
     OMP_NUM_THREADS=1 python eval/fault_suite.py [--frames 330] [--fps 15] [--fault-at 20] [--only black,paint]
+        [--seeds 3]
 
 The frames are fed as a live stream (frames/ + timestamps.csv read without the SPEC checks, so
 duplicated / out-of-order timestamps and unreadable files reach the localizer as a camera would give
@@ -19,7 +20,10 @@ time. Error during = max over the frames that see the fault (+ 0.5 s); after = m
 end to the end of the clip. Recovery = metres driven from the fault's end until the error is last
 above B (0: never above it after the end). The pitch fault is a jump that lasts to the end of the clip: its end is the jump (during = the
 0.5 s from it, after = from it on). The map-shift fault moves the whole map: its errors are against
-the ground truth shifted with the map (what the localizer can at best know).
+the ground truth shifted with the map (what the localizer can at best know). With ``--seeds N`` every
+fault runs with particle-filter seeds 0 .. N-1 (tiny differences change which particles survive, and
+with them how fast a run recovers): a detector counts when it fired in every run; lost, errors and
+recovery are the worst run's.
 """
 from __future__ import annotations
 
@@ -102,6 +106,35 @@ def errors(res: dict, shift=(0.0, 0.0)) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.norm(res["pose"][:, :2] - gxy, axis=1), np.interp(t, gt.t, s_gt)
 
 
+def score(res: dict, fault: dict, spec: str, kind: str, bound: float, score_lo: float) -> dict:
+    """One faulted run against the no-fault bound: detectors that fired, lost, errors, recovery, growth."""
+    shift = (Fault.parse(spec).get("dx"), Fault.parse(spec).get("dy")) if kind == "map-shift" else (0.0, 0.0)
+    e, s = errors(res, shift)
+    ta, tb = fault.get("t_affected", fault["t"])
+    if kind == "pitch":  # the jump is the event (its frames are all after it): measure from the jump
+        tb = ta
+    during = (res["t"] >= ta) & (res["t"] <= tb + 0.5)
+    after = res["t"] > tb
+    ev_times = np.array(sorted(res["events"]))
+    detected = []
+    if len(ev_times) and np.any((ev_times >= ta) & (ev_times <= tb + 1.0)):
+        detected.append("monitor")
+    sc = res["pf_score"][during]
+    if np.isfinite(score_lo) and np.nanmin(sc, initial=np.inf) < score_lo:
+        detected.append("pf")
+    above = np.flatnonzero(after & (e > bound))
+    s_end = float(np.interp(tb, res["t"], s))
+    sig = np.sqrt(res["cov"][:, 0, 0] + res["cov"][:, 1, 1])
+    before = sig[res["t"] < ta]
+    seen = Counter(re.match(r"[A-Za-z ]*", x).group().strip() for ev in res["events"].values() for x in ev)
+    return {"detected": detected, "lost": bool(e.max() > max(1.0, 3 * bound)),
+            "during": float(e[during].max()) if during.any() else np.nan,
+            "after": float(e[after].max()) if after.any() else np.nan,
+            "recovery": float(s[above[-1]] - s_end) if len(above) else 0.0,
+            "growth": float(sig[during].max() / np.median(before)) if len(before) and during.any() else np.nan,
+            "non_finite": res["non_finite"], "events": dict(seen)}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=330, help="frames of the clip")
@@ -110,6 +143,8 @@ def main() -> None:
     ap.add_argument("--start-s", type=float, default=0.0, help="arc length on lap-left where the clip starts, m")
     ap.add_argument("--only", default="", help="comma-separated fault kinds (default: all)")
     ap.add_argument("--ref-seeds", type=int, default=3, help="no-fault runs (particle filter seeds) for the bound")
+    ap.add_argument("--seeds", type=int, default=1, help="runs per fault (particle filter seeds 0 .. N-1); the "
+                    "table shows the worst: any lost, largest errors and recovery")
     ap.add_argument("--set", action="append", default=[], help="config override section.key=value")
     ap.add_argument("--workdir", type=Path, default=None)
     args = ap.parse_args()
@@ -154,35 +189,27 @@ def main() -> None:
             read_recording(folder)
         except Exception as e:  # noqa: BLE001
             refused = str(e).split(": ", 1)[-1][:60]
-        res = run(folder, cfg)
-        if res["crash"] or len(res["t"]) < 2:
-            rows.append((spec, f"CRASH {res['crash']}"))
+        per_seed = []
+        for seed in range(max(args.seeds, 1)):  # other particle draws: recovery varies from run to run
+            res = run(folder, cfg, seed)
+            if res["crash"] or len(res["t"]) < 2:
+                per_seed.append({"crash": res["crash"]})
+                break
+            per_seed.append(score(res, fault, spec, kind, bound, score_lo))
+        if any("crash" in r for r in per_seed):
+            rows.append((spec, f"CRASH {per_seed[-1]['crash']}"))
             print(spec, rows[-1][1], flush=True)
             continue
-        shift = (Fault.parse(spec).get("dx"), Fault.parse(spec).get("dy")) if kind == "map-shift" else (0.0, 0.0)
-        e, s = errors(res, shift)
-        ta, tb = fault.get("t_affected", fault["t"])
-        if kind == "pitch":  # the jump is the event (its frames are all after it): measure from the jump
-            tb = ta
-        during = (res["t"] >= ta) & (res["t"] <= tb + 0.5)
-        after = res["t"] > tb
-        ev_times = np.array(sorted(res["events"]))
-        monitor_hit = bool(len(ev_times) and np.any((ev_times >= ta) & (ev_times <= tb + 1.0)))
-        score = res["pf_score"][during]
-        pf_hit = bool(np.isfinite(score_lo) and np.nanmin(score, initial=np.inf) < score_lo)
-        detected = "+".join([n for n, hit in (("monitor", monitor_hit), ("reader", bool(refused)), ("pf", pf_hit)) if hit]) or "no"
-        lost = bool(e.max() > max(1.0, 3 * bound))
-        above = np.flatnonzero(after & (e > bound))
-        s_end = float(np.interp(tb, res["t"], s))
-        recovery = float(s[above[-1]] - s_end) if len(above) else 0.0
-        sig = np.sqrt(res["cov"][:, 0, 0] + res["cov"][:, 1, 1])
-        before = sig[res["t"] < ta]
-        growth = float(sig[during].max() / np.median(before)) if len(before) and during.any() else np.nan
-        rows.append((spec, detected, "yes" if lost else "no", float(e[during].max()) if during.any() else np.nan,
-                     float(e[after].max()) if after.any() else np.nan, recovery, growth, res["non_finite"],
+        hits = [set(r["detected"]) for r in per_seed]  # a detector counts when it fired in every run
+        detected = "+".join(n for n in ("monitor", "reader", "pf") if all(n in h or (n == "reader" and refused)
+                                                                          for h in hits)) or "no"
+        rec_all = [r["recovery"] for r in per_seed]
+        rows.append((spec, detected, "yes" if any(r["lost"] for r in per_seed) else "no",
+                     max(r["during"] for r in per_seed), max(r["after"] for r in per_seed), max(rec_all),
+                     float(np.median([r["growth"] for r in per_seed])), sum(r["non_finite"] for r in per_seed),
                      time.perf_counter() - t0, refused))
-        seen = Counter(re.match(r"[A-Za-z ]*", e).group().strip() for ev in res["events"].values() for e in ev)
-        print(spec, rows[-1][1:], "events:", dict(seen), flush=True)
+        print(spec, rows[-1][1:], "recovery per seed:", [round(x, 1) for x in rec_all], "events (seed 0):",
+              per_seed[0]["events"], flush=True)
 
     print(f"\nno-fault bound B = {bound:.3f} m; clip {args.frames} frames "
           f"at {args.fps} fps, faults at {args.fault_at} m; work folder {work}")

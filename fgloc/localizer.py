@@ -189,7 +189,7 @@ class Localizer:
         health = self._health()
         pf_est = self.pf.update(mask, self.warper.valid) if occluder is None else prior  # HOG weights, resampling
         self.timer.lap("pf")
-        if pf_est.updated and not pf_est.multimodal:                            # PF cloud -> pose factor
+        if pf_est.updated and pf_est.settled and not pf_est.multimodal:         # PF cloud -> pose factor
             for b in self._backends():
                 if b is self.backend and not self._graph:
                     b.add_measurement(t, pf_est.pose, pf_est.cov)
@@ -235,7 +235,7 @@ class Localizer:
             if self._gated_run % self.config.monitor.gated_run == 0:
                 events.append(f"PF pose disagreed with the odometry {self._gated_run} times in a row (outside the "
                               "back end's gate, not fused): map or lane mask wrong here?")
-        elif pf_est.updated and not pf_est.multimodal:
+        elif pf_est.updated and pf_est.settled and not pf_est.multimodal:
             self._gated_run = 0  # a PF pose was fused again
         return events
 

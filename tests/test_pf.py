@@ -249,6 +249,22 @@ def test_filter_converges_from_start_sigma_and_tracks_a_drive(track, valid):
     assert np.abs(err[10:, 0]).mean() < 0.15     # longitudinal MAE under 15 cm
     assert not any(est.multimodal for _, est in res[10:])
     assert res[-1][1].sigma_vehicle[1] < 0.1
+    assert all(est.settled for _, est in res[10:])  # tracking: every estimate is worth fusing
+
+
+def test_a_wide_cloud_is_not_settled(track, valid):
+    # the Localizer fuses only settled clouds: not dense (start, gap, recovery not yet converged) and
+    # narrower than converged_spread_m; a wider cloud's mean can sit between look-alike places
+    rng = np.random.default_rng(3)
+    pose = drive(track.routes["lap"].points, 1, s0=30.0)[0]
+    mask = observe(track, pose, valid, rng)
+    cfg = {**FAST, "n_init": 150, "temperature": 10.0}  # flat weights: the update leaves the spread as it is
+    for sigma, settled in ((0.05, True), (1.0, False)):
+        pf = ParticleFilter(ParticleConfig(**cfg), track, GRID, seed=0, valid=valid)
+        pf.init(pose, [sigma, sigma, 0.01])
+        est = pf.update(mask, valid)
+        spread = np.sqrt(np.trace(est.cov[:2, :2]))
+        assert est.updated and est.settled is settled and bool(spread < pf.cfg.converged_spread_m) is settled
 
 
 def test_no_paint_frames_skip_the_update_and_the_cloud_spreads(track, valid):

@@ -12,7 +12,7 @@ recovery along an ambiguous track it keeps several hypotheses until the track te
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -38,6 +38,8 @@ class PfEstimate:
     n_eff: float                # effective sample size before resampling
     updated: bool               # False when the mask had no paint and the update was skipped
     best_score: float           # 1 - smallest distance of any particle (1 = perfect match); nan if skipped
+    settled: bool = True        # False while the cloud is dense (start, gap, recovery) or wider than
+                                # pf.converged_spread_m: its mean may sit between look-alike places
 
 
 def systematic_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -240,7 +242,8 @@ class ParticleFilter:
             est = self._challenge(mask, valid, best, bad, est)
         elif self.cfg.recovery and self._bad >= self.cfg.recovery_patience:
             self._recover()
-        return est
+        spread = float(np.sqrt(np.trace(est.cov[:2, :2])))
+        return replace(est, settled=len(self.poses) <= self.cfg.n_particles and spread < self.cfg.converged_spread_m)
 
     def _settle(self, poses: np.ndarray, weights: np.ndarray, dense_updates: int, n_eff: float):
         """Resample a weighted cloud: a dense one is cut to ``n_particles`` once it has converged (or after
