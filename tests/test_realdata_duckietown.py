@@ -61,13 +61,19 @@ def test_with_camera_refuses_a_foreign_folder(tmp_path):
         _with_camera()(src, CAMERA, tmp_path)
 
 
+def _localize(tmp_path_factory, name: str, frames: int):
+    """``fgloc localize`` (iSAM2, calibrated camera, configs/duckietown.yaml) on the first ``frames`` frames."""
+    src = data_path("duckietown-autobot04")
+    out = tmp_path_factory.mktemp("duck") / name
+    res = CliRunner().invoke(app, ["localize", str(src), "--camera-file", str(CAMERA), "--config", str(CONFIG),
+                                   "--backend", "isam2", "--max-frames", str(frames), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return src, out
+
+
 @pytest.fixture(scope="module")
 def slice_run(tmp_path_factory):
-    src = data_path("duckietown-autobot04")
-    out = tmp_path_factory.mktemp("duck") / "isam2"
-    res = CliRunner().invoke(app, ["localize", str(src), "--camera-file", str(CAMERA), "--config", str(CONFIG),
-                                   "--backend", "isam2", "--max-frames", str(N_FRAMES), "--out", str(out)])
-    assert res.exit_code == 0, res.output
+    src, out = _localize(tmp_path_factory, "isam2", N_FRAMES)
     summary = json.loads((out / "summary.json").read_text())
     from fgloc.formats.trajectory import read_tum
     from fgloc.metrics import evaluate
@@ -97,12 +103,7 @@ def test_slice_errors_within_bounds(slice_run):
 @pytest.fixture(scope="module")
 def corner_run(tmp_path_factory):
     """The first 130 frames (the 0.8 s stall at 42->43, then the first left corner, frames 60-110)."""
-    src = data_path("duckietown-autobot04")
-    out = tmp_path_factory.mktemp("duck") / "corner"
-    res = CliRunner().invoke(app, ["localize", str(src), "--camera-file", str(CAMERA), "--config", str(CONFIG),
-                                   "--backend", "isam2", "--max-frames", str(CORNER_FRAMES), "--out", str(out)])
-    assert res.exit_code == 0, res.output
-    return out
+    return _localize(tmp_path_factory, "corner", CORNER_FRAMES)[1]
 
 
 def test_after_the_first_corner_the_graph_follows_the_map(corner_run):
