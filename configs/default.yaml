@@ -71,6 +71,7 @@ pf:
   n_init: 2000  # dense cloud at start, after a gap and on recovery; the best are kept
   converged_spread_m: 0.5  # cut the dense cloud to n_particles once its weighted xy spread is below, m
   dense_max_updates: 60  # cut the dense cloud after this many updates anyway
+  fuse_max_spread_m: 0.5  # the Localizer fuses the cloud only once it is settled: not dense (start, gap, recovery) and with a weighted xy spread below this, m (a wide cloud's mean can sit between look-alike places: after 5 unreadable frames one pulled the graph 0.07 rad off); null: fuse every cloud
   view_shape: [32, 64]  # rows (forward), cols (lateral) of the map views and the observation they are compared with (19 x 9 cm pixels; 64x128 measured as accurate and 5x slower)
   hog_cell: 4  # HOG cell size, view pixels (4 at 32x64 = the paper's 16x8 cells)
   hog_block: 2  # HOG block size, cells

@@ -27,6 +27,8 @@ pf:
   n_particles: 400   # with 200 and temperature 0.02 the cloud collapses to a line (rank-deficient covariance)
   temperature: 0.05
   converged_spread_m: 0.05
+  fuse_max_spread_m: null  # fuse every cloud, dense ones too: with the kart's rule scaled (0.05 m) the run went from
+                           # 2.9 to 4.6 cm lateral MAE, max 0.42 -> 0.64 m (eval/realdata.py), the cloud is often wider
   blur_m: 0.005
   chamfer_truncate_m: 0.2  # a stop line 0.2 m off still pulls the cloud (0.05: no gradient, the PF ran past stop lines 0.2-0.7 m behind)
   motion_noise_min: [0.005, 0.003, 0.01]

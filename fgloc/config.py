@@ -134,6 +134,10 @@ class ParticleConfig(Section):
     converged_spread_m: float = Field(
         0.5, gt=0, description="cut the dense cloud to n_particles once its weighted xy spread is below, m")
     dense_max_updates: int = Field(60, ge=1, description="cut the dense cloud after this many updates anyway")
+    fuse_max_spread_m: float | None = Field(
+        0.5, gt=0, description="the Localizer fuses the cloud only once it is settled: not dense (start, gap, recovery) "
+        "and with a weighted xy spread below this, m (a wide cloud's mean can sit between look-alike places: after 5 "
+        "unreadable frames one pulled the graph 0.07 rad off); null: fuse every cloud")
     view_shape: tuple[int, int] = Field(
         (32, 64), description="rows (forward), cols (lateral) of the map views and the observation they are compared "
         "with (19 x 9 cm pixels; 64x128 measured as accurate and 5x slower)")

@@ -254,7 +254,7 @@ def test_filter_converges_from_start_sigma_and_tracks_a_drive(track, valid):
 
 def test_a_wide_cloud_is_not_settled(track, valid):
     # the Localizer fuses only settled clouds: not dense (start, gap, recovery not yet converged) and
-    # narrower than converged_spread_m; a wider cloud's mean can sit between look-alike places
+    # narrower than fuse_max_spread_m; a wider cloud's mean can sit between look-alike places
     rng = np.random.default_rng(3)
     pose = drive(track.routes["lap"].points, 1, s0=30.0)[0]
     mask = observe(track, pose, valid, rng)
@@ -264,7 +264,7 @@ def test_a_wide_cloud_is_not_settled(track, valid):
         pf.init(pose, [sigma, sigma, 0.01])
         est = pf.update(mask, valid)
         spread = np.sqrt(np.trace(est.cov[:2, :2]))
-        assert est.updated and est.settled is settled and bool(spread < pf.cfg.converged_spread_m) is settled
+        assert est.updated and est.settled is settled and bool(spread < pf.cfg.fuse_max_spread_m) is settled
 
 
 def test_no_paint_frames_skip_the_update_and_the_cloud_spreads(track, valid):

@@ -39,7 +39,7 @@ class PfEstimate:
     updated: bool               # False when the mask had no paint and the update was skipped
     best_score: float           # 1 - smallest distance of any particle (1 = perfect match); nan if skipped
     settled: bool = True        # False while the cloud is dense (start, gap, recovery) or wider than
-                                # pf.converged_spread_m: its mean may sit between look-alike places
+                                # pf.fuse_max_spread_m: its mean may sit between look-alike places
 
 
 def systematic_resample(weights: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
@@ -242,8 +242,9 @@ class ParticleFilter:
             est = self._challenge(mask, valid, best, bad, est)
         elif self.cfg.recovery and self._bad >= self.cfg.recovery_patience:
             self._recover()
-        spread = float(np.sqrt(np.trace(est.cov[:2, :2])))
-        return replace(est, settled=len(self.poses) <= self.cfg.n_particles and spread < self.cfg.converged_spread_m)
+        lim = self.cfg.fuse_max_spread_m
+        settled = lim is None or (len(self.poses) <= self.cfg.n_particles and np.trace(est.cov[:2, :2]) < lim ** 2)
+        return replace(est, settled=bool(settled))
 
     def _settle(self, poses: np.ndarray, weights: np.ndarray, dense_updates: int, n_eff: float):
         """Resample a weighted cloud: a dense one is cut to ``n_particles`` once it has converged (or after
