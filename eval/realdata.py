@@ -184,11 +184,11 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
     kit = next((d for d in drift_rows if "pitch_corr" in d), None)
     md += ["", "KITTI target (issue 11): drift under 3 % over the clip."]
     if kit:
-        md += ["", (f"What is left on KITTI: the per-frame forward error of the VO follows the camera's pitch in the "
-               f"world (the ramp's grade changes by {kit['pitch_range_deg']:.1f} deg over the clip; correlation "
-               f"{kit['pitch_corr']:.2f}, {kit['pct_per_deg']:.1f} % of the step per degree, "
-               "`step_error_vs_pitch`): the flat-road BEV scales a road that tilts away from the car's plane "
-               "wrongly. Fixing it needs the pitch per frame (e.g. from the lane lines' vanishing point).")]
+        md += ["", (f"KITTI's ramp: its grade changes by {kit['pitch_range_deg']:.1f} deg over the clip, and the "
+               "flat-road BEV scales a road that tilts away from the car's plane wrongly (3.12 % drift without the "
+               "fit). `odometry.road_pitch` (configs/kitti.yaml) fits the road's pitch with each step and tracks it; "
+               f"the per-frame forward error left now correlates {kit['pitch_corr']:.2f} with the camera's world "
+               f"pitch ({kit['pct_per_deg']:.1f} % of the step per degree, `step_error_vs_pitch`).")]
     md += [""]
     if diag:
         md += ["## Diagnosis: the Duckietown ground truth and clock", "",
