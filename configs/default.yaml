@@ -173,6 +173,7 @@ mapping:
   robust_kernel: gnc  # closure outliers: graduated non-convexity (Geman-McClure), or LM with a fixed kernel
   robust_param: 2.0  # cauchy / huber: kernel width on the whitened closure error, sigmas
   start_sigma: [0.01, 0.01, 0.005]  # start prior std where the recording gives none / anchor none (m, m, rad)
+  anchor_point_sigma_m: 0.02  # std of a hand-marked anchor point (build-map --anchor-points), m
 # Per-frame fault checks (fgloc.faults.FrameMonitor) in the Localizer.
 monitor:
   detect_occluders: true  # treat a large textureless region of the road ahead as an occluder (kept out of VO, no PF update that frame); false where the floor itself is plain (configs/duckietown.yaml: 79 of 816 real frames were flagged)

@@ -1,8 +1,8 @@
 """Map-building benchmark on simulated laps of the shipped map (issue 8's "done when" figures).
 
     OMP_NUM_THREADS=1 python eval/bench_mapping.py [--laps 3] [--fps 30] [--seed 1] [--data /tmp/fgloc-mapping]
-        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600] [--config eval/mapping_sim.yaml]
-        [--set section.key=value ...]
+        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600] [--anchor-points 4]
+        [--config eval/mapping_sim.yaml] [--set section.key=value ...]
 
 Renders ``--laps`` laps of ``maps/rdw-practice`` (route lap-left, realistic preset) into ``--data`` once and
 reuses them. Prints how the VO's relative-pose error grows with node distance (the evidence for the
@@ -13,8 +13,13 @@ built and the true paint (both directions) in the start-pose frame - plus, to te
 on the GT poses (lane masks only) and on the optimised poses rigidly aligned to GT (map shape only).
 ``--compare-icp`` re-verifies every candidate with each registration and prints accepted counts and the
 error of the verified relative poses against GT. ``--localize N`` localises N frames of a fresh lap
-(seed + 1) on the built map and on the true map (fgloc.pipeline.localize_recording) and prints both
-lateral errors.
+(seed + 1) on the built map, on the true map and on the masks accumulated on the GT poses (``<keep>-gt``;
+the floor for any pose-graph or anchoring fix) with fgloc.pipeline.localize_recording and prints the
+lateral errors. ``--anchor-points N`` simulates N hand-marked points (N graph nodes spread evenly along
+the first lap: their optimised position paired with their GT position, what a team gets by marking N
+surveyed spots), builds again with them (fgloc.mapping.build_map anchor_points) and prints the fit and the
+same table for the anchored map; with ``--localize`` the fresh lap is also localised on the start-pose-anchored
+map (``<keep>-start``) for the before / after.
 """
 from __future__ import annotations
 
@@ -29,7 +34,7 @@ import numpy as np
 
 from fgloc.bev import BevGrid
 from fgloc.config import load_config
-from fgloc.formats.maps import LaneMap, read_map
+from fgloc.formats.maps import LaneMap, read_map, write_map
 from fgloc.formats.recording import read_recording
 from fgloc.formats.trajectory import Trajectory
 from fgloc.geometry import between, compose
@@ -126,15 +131,25 @@ def compare_icp(result, gt: Trajectory, cfg) -> None:
               f"{np.degrees(np.median(e[:, 1])):.2f} deg; planted accepted: {planted}; {ms:.0f} ms/candidate")
 
 
-def localize(n: int, built_dir: Path, data: Path, fps: float, seed: int, route: str, cfg) -> None:
+def simulated_anchor_points(result, gt: Trajectory, laps: float, n: int) -> np.ndarray:
+    """(n, 4) ``x_built, y_built, x_map, y_map``: n nodes of the first recording spread evenly along its
+    first lap, their optimised position paired with their GT position."""
+    tr = result.tracks[0]
+    g, _ = interpolate_poses(gt.t, gt.poses, tr.t)
+    s = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(g[:, :2], axis=0), axis=1))])
+    nodes = np.minimum(np.searchsorted(s, np.arange(n) * s[-1] / laps / n), len(s) - 1)
+    return np.column_stack([result.optimised[nodes, :2], g[nodes, :2]])
+
+
+def localize(n: int, maps: dict[str, Path], data: Path, fps: float, seed: int, route: str, cfg, out_root: Path) -> None:
     from fgloc.pipeline import localize_recording
 
     rec = recording(data / f"fresh-{route}-{fps:g}fps-{seed}", 1.0, fps, seed, route)
-    for label, m in (("true map", MAP), ("built map", built_dir)):
-        out = data / f"localize-{label.replace(' ', '-')}"
+    for label, m in {"true map": MAP, **maps}.items():
+        out = out_root / f"localize-{label.replace(' ', '-')}"
         s = localize_recording(dataclasses.replace(rec, map_path=m), cfg, out, max_frames=n, progress=False)
         lat = s["metrics"]["vehicle_frame"]["lateral_m"]
-        print(f"  on the {label:<9}: {s['frames']} frames, lateral error median {100 * lat['median']:.1f} cm, "
+        print(f"  on the {label:<18}: {s['frames']} frames, lateral error median {100 * lat['median']:.1f} cm, "
               f"p95 {100 * lat['p95']:.1f} cm, rmse {100 * lat['rmse']:.1f} cm")
 
 
@@ -149,6 +164,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="write the built map folder here")
     ap.add_argument("--compare-icp", action="store_true")
     ap.add_argument("--localize", type=int, default=0, help="frames of a fresh lap to localise on both maps")
+    ap.add_argument("--anchor-points", type=int, default=0, help="anchor the build by N simulated hand-marked "
+                    "points (nodes spread along the first lap, optimised vs GT position)")
     ap.add_argument("--cache", type=Path, default=None, help="pickle of the VO + masks pass: reused when present "
                     "(to try mapping settings without re-running the front end)")
     ap.add_argument("--config", type=Path, default=REPO / "eval" / "mapping_sim.yaml",
@@ -173,6 +190,10 @@ def main() -> None:
     t1 = time.perf_counter()
     vo_error_growth(track, rec.groundtruth)
     result = build_map([track], cfg, anchor="start", progress=False)
+    start_anchored = result
+    if args.anchor_points:
+        points = simulated_anchor_points(result, rec.groundtruth, args.laps, args.anchor_points)
+        result = build_map([track], cfg, anchor="start", progress=False, anchor_points=points)
     t2 = time.perf_counter()
     r = result.report
     print(f"{len(rec)} frames, {r['nodes']} nodes, {r['submaps']} submaps: VO + masks {t1 - t0:.0f} s "
@@ -193,25 +214,44 @@ def main() -> None:
         t = e[k]["translation_m"]
         print(f"trajectory error vs GT {k:<6}: median {100 * t['median']:.1f} cm, p95 {100 * t['p95']:.1f} cm, "
               f"max {100 * t['max']:.1f} cm")
+    if r["anchor_points"] is not None:
+        f = r["anchor_points"]
+        print(f"anchored by {len(f['points'])} simulated points: rigid fit {100 * f['transform']['x_m']:.1f}, "
+              f"{100 * f['transform']['y_m']:.1f} cm, {f['transform']['yaw_deg']:.3f} deg, residual rmse "
+              f"{100 * f['rigid_rmse_m']:.1f} cm (" + ", ".join(f"{100 * p['rigid_residual_m']:.1f}" for p in f["points"])
+              + f"); after the graph with them {100 * f['rmse_m']:.1f} cm")
     truth = read_map(MAP)
     print("painted-line chamfer distance, both directions pooled:")
-    chamfer_line("built map (start-pose frame)", result.lane_map, result.observed, truth)
+    if result is not start_anchored:
+        chamfer_line("built map (start-pose frame)", start_anchored.lane_map, start_anchored.observed, truth)
+    chamfer_line("built map (anchor-points frame)" if r["anchor_points"] else "built map (start-pose frame)",
+                 result.lane_map, result.observed, truth)
     a = associate(Trajectory(track.t, result.optimised), rec.groundtruth)
-    chamfer_line("map on GT poses (masks only)", *map_on(a.gt, [track], cfg), truth)
+    on_gt = map_on(a.gt, [track], cfg)
+    chamfer_line("map on GT poses (masks only)", *on_gt, truth)
     T = align_se2(a.est[:, :2], a.gt[:, :2])
     chamfer_line("optimised poses SE(2)-aligned to GT",
                  *map_on(compose(np.broadcast_to(T, a.est.shape), a.est), [track], cfg), truth)
     print(f"  (alignment of the optimised trajectory to GT: {100 * np.hypot(*T[:2]):.1f} cm, "
           f"{np.degrees(T[2]):.3f} deg; VO path length {track_path(result):.2f} m vs GT {gt_path(a):.2f} m)")
+    maps = {}
     if args.keep is not None:
-        write_build(result, args.keep, cfg, [str(rec.root)])
-        print(f"wrote {args.keep}")
+        if result is not start_anchored:
+            maps["start-anchored map"] = write_build(start_anchored, args.keep.with_name(args.keep.name + "-start"),
+                                                     cfg, [str(rec.root)])
+        maps["point-anchored map" if r["anchor_points"] else "built map"] = write_build(result, args.keep, cfg,
+                                                                                          [str(rec.root)])
+        if args.localize:  # the floor: the same masks on the GT poses (no pose or placement error)
+            maps["map on GT poses"] = write_map(on_gt[0], args.keep.with_name(args.keep.name + "-gt"),
+                                                comment="lane masks of the build accumulated on the GT poses")
+        print("wrote " + ", ".join(map(str, maps.values())))
     if args.compare_icp:
         print("registration variants on the same candidates:")
         compare_icp(result, rec.groundtruth, cfg)
     if args.localize and args.keep is not None:
         print(f"localising {args.localize} frames of a fresh lap:")
-        localize(args.localize, args.keep, args.data, args.fps, args.seed + 1, args.route, load_config())
+        localize(args.localize, maps, args.data, args.fps, args.seed + 1, args.route, load_config(),
+                 args.keep.parent)
 
 
 def duckietown(cache: Path | None) -> None:

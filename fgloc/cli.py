@@ -184,6 +184,11 @@ def build_map(recordings: List[Path] = typer.Argument(..., help="recording folde
               config: Optional[Path] = ConfigOpt, set_: Optional[List[str]] = SetOpt,
               anchor: str = typer.Option("start", help="start: the map frame is the recordings' start poses; "
                                          "none: the first recording starts at the identity"),
+              anchor_points: Optional[Path] = typer.Option(
+                  None, "--anchor-points", help="CSV of hand-marked points, one 'x_built,y_built,x_map,y_map' a line "
+                  "(m; built = the frame of this build without them, e.g. read off its lanes.png; map = the chosen "
+                  "frame; header line and # comments allowed; >= 2 points): the pose graph is solved again with "
+                  "them as factors, so the map is written in the chosen frame; residuals in report.json"),
               resolution: Optional[float] = typer.Option(None, help="map m/px (default: mapping.resolution)"),
               camera: Optional[Path] = typer.Option(None, help="camera.yaml to use instead of the recordings' own"),
               max_frames: Optional[int] = typer.Option(None, "--max-frames", help="use only the first N frames"),
@@ -198,10 +203,18 @@ def build_map(recordings: List[Path] = typer.Argument(..., help="recording folde
     from .formats.camera import read_camera
     from .formats.recording import read_recording
     from .mapping import ANCHORS, build_map as run_build, track_recording, write_build
+    from .mapping.anchor import fit_anchor, read_anchor_points
     from .results import ResultsExistError, results_folder
 
     if anchor not in ANCHORS:
         _fail(f"--anchor must be one of {ANCHORS}, got {anchor!r}")
+    points = None
+    if anchor_points is not None:
+        try:
+            points = read_anchor_points(anchor_points)
+            fit_anchor(points)  # bad points fail here, before the recordings are tracked
+        except (OSError, ValueError) as e:
+            _fail(f"--anchor-points {anchor_points}: {e}")
     cfg = load_config(config, set_ or [])
     if resolution is not None:
         cfg.mapping.resolution = resolution
@@ -219,7 +232,7 @@ def build_map(recordings: List[Path] = typer.Argument(..., help="recording folde
             tracks.append(track_recording(rec, cfg, anchor=anchor, max_frames=max_frames))
         except ValueError as e:
             _fail(str(e))
-    result = run_build(tracks, cfg, anchor=anchor)
+    result = run_build(tracks, cfg, anchor=anchor, anchor_points=points)
     write_build(result, folder, cfg, [str(p) for p in recordings])
 
     r = result.report
@@ -244,6 +257,12 @@ def build_map(recordings: List[Path] = typer.Argument(..., help="recording folde
     if p is not None:
         console.print(f"planted false candidate: {'ACCEPTED (verifier too lax!)' if p['accepted'] else 'rejected'} "
                       f"({p['reason']})")
+    if r["anchor_points"] is not None:
+        f = r["anchor_points"]
+        console.print(f"anchored by {len(f['points'])} points: rigid fit {f['transform']['x_m']:.3f}, "
+                      f"{f['transform']['y_m']:.3f} m, {f['transform']['yaw_deg']:.3f} deg, residual rmse "
+                      f"{f['rigid_rmse_m']:.3f} m; after the graph with them rmse {f['rmse_m']:.3f} m, max "
+                      f"{max(p['residual_m'] for p in f['points']):.3f} m")
     console.print(f"wrote {folder} ({r['map']['shape'][1]}x{r['map']['shape'][0]} px at {r['map']['resolution']} m/px)")
 
 

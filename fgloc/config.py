@@ -295,6 +295,8 @@ class MappingConfig(Section):
     robust_param: float = Field(2.0, gt=0, description="cauchy / huber: kernel width on the whitened closure error, sigmas")
     start_sigma: tuple[float, float, float] = Field(
         (0.01, 0.01, 0.005), description="start prior std where the recording gives none / anchor none (m, m, rad)")
+    anchor_point_sigma_m: float = Field(
+        0.02, gt=0, description="std of a hand-marked anchor point (build-map --anchor-points), m")
 
 
 class OutputConfig(Section):

@@ -12,7 +12,7 @@ from fgloc.bev import BevGrid
 from fgloc.cli import app
 from fgloc.config import load_config
 from fgloc.formats.maps import LaneMap, read_map
-from fgloc.formats.trajectory import Trajectory
+from fgloc.formats.trajectory import Trajectory, read_tum
 from fgloc.geometry import between, compose, to_matrix
 from fgloc.mapping import (
     MapGrid,
@@ -327,3 +327,83 @@ def test_duckietown_masks_accumulated_on_ground_truth_poses_match_the_town_map()
     s = chamfer_summary(paint_distances(built, read_map(root / "map"), acc.obs >= cfg.mapping.min_observations))
     assert s["built_to_truth_median_m"] < 0.04, s  # measured 2.5 cm (BEV calibration and GT limit it)
     assert s["both_median_m"] < 0.03, s            # measured 1.4 cm
+
+
+def test_anchor_fit_recovers_a_known_transform_from_noisy_points(tmp_path):
+    from fgloc.mapping.anchor import fit_anchor, read_anchor_points
+
+    rng = np.random.default_rng(7)
+    T = np.array([0.094, -0.031, np.radians(0.4)])  # built -> chosen frame, the size of a start-pose error
+    built = rng.uniform(-20, 20, (5, 2))
+    target = compose(np.broadcast_to(T, (5, 3)), np.column_stack([built, np.zeros(5)]))[:, :2]
+    target += rng.normal(0, 0.005, target.shape)  # 5 mm marking noise
+    csv = tmp_path / "points.csv"
+    csv.write_text("x_built,y_built,x_map,y_map  # header\n" + "\n".join(
+        ",".join(f"{v:.4f}" for v in row) for row in np.column_stack([built, target])) + "\n", encoding="utf-8")
+    fit = fit_anchor(read_anchor_points(csv))
+    assert np.hypot(*(fit.transform[:2] - T[:2])) < 0.01
+    assert abs(fit.transform[2] - T[2]) < np.radians(0.05)
+    assert 0.001 < fit.residuals.max() < 0.02  # the noise shows up as residual, nothing more
+    moved = fit.apply(np.array([[built[0, 0], built[0, 1], 0.3]]))[0]
+    assert np.hypot(*(moved[:2] - target[0])) < 0.02 and moved[2] == pytest.approx(0.3 + T[2], abs=1e-3)
+
+
+def test_anchor_fit_refuses_too_few_or_degenerate_points():
+    from fgloc.mapping.anchor import fit_anchor
+
+    with pytest.raises(ValueError, match="at least 2 points"):
+        fit_anchor(np.array([[1.0, 2.0, 1.1, 2.0]]))
+    with pytest.raises(ValueError, match="degenerate"):
+        fit_anchor(np.array([[1.0, 2.0, 1.1, 2.0], [1.0, 2.01, 1.1, 2.01]]))
+
+
+def test_anchor_points_place_the_map_and_straighten_its_shape(built):
+    """Points marked on a start-anchored build (8 nodes: their built position, their true position in a
+    frame moved by T) place the rebuilt map in that frame and pull the drifted shape (scale 1.005) in."""
+    result, track, true, _, cfg = built
+    T = np.array([0.3, -0.2, np.radians(2.0)])
+    nodes = np.linspace(0, len(true) - 1, 8).astype(int)
+    target = compose(np.broadcast_to(T, (8, 3)), true[nodes])[:, :2]
+    anchored = build_map([track], cfg, progress=False, anchor_points=np.column_stack([result.optimised[nodes, :2],
+                                                                                     target]))
+    f = anchored.report["anchor_points"]
+    assert [p["node"] for p in f["points"]] == nodes.tolist()
+    assert f["rmse_m"] < 0.5 * f["rigid_rmse_m"] and f["rmse_m"] < 0.03, f  # the graph bends to the points
+    moved_true = compose(np.broadcast_to(T, true.shape), true)
+    rigid = compose(np.broadcast_to(anchored.anchor_fit.transform, true.shape), result.optimised)
+    err = [np.hypot(*(rigid - moved_true)[:, :2].T), np.hypot(*(anchored.optimised - moved_true)[:, :2].T)]
+    assert np.median(err[1]) < 0.7 * np.median(err[0]), [np.median(e) for e in err]  # better than rigid alone
+
+
+def test_cli_anchor_points_reach_the_build(tmp_path, monkeypatch):
+    """``build-map --anchor-points``: the written map and poses are in the points' frame (a short synthetic
+    track stands in for a tracked recording); one point only is refused before any tracking."""
+    import json
+    from types import SimpleNamespace
+
+    import fgloc.formats.recording
+    import fgloc.mapping
+
+    track, true, _ = synthetic_track(0.3)
+    monkeypatch.setattr(fgloc.formats.recording, "read_recording", lambda p: SimpleNamespace(name="synthetic"))
+    monkeypatch.setattr(fgloc.mapping, "track_recording", lambda rec, cfg, **kw: track)
+    T = np.array([0.5, -0.25, np.radians(3.0)])
+    nodes = [0, len(true) // 3, 2 * len(true) // 3, len(true) - 1]
+    target = compose(np.broadcast_to(T, (4, 3)), true[nodes])[:, :2]
+    csv = tmp_path / "points.csv"
+    csv.write_text("\n".join(",".join(map(str, r)) for r in np.column_stack([true[nodes, :2], target])),
+                   encoding="utf-8")
+    sets = [a for s in ("mapping.frame_step=1", "mapping.keyframe_spacing_m=3.0", "mapping.submap_length_m=14.0")
+            for a in ("--set", s)]
+    r = CliRunner().invoke(app, ["build-map", str(tmp_path), "--out", str(tmp_path / "m"), "--anchor-points",
+                                 str(csv), *sets])
+    assert r.exit_code == 0, r.output
+    report = json.loads((tmp_path / "m" / "report.json").read_text())["anchor_points"]
+    assert report["transform"]["yaw_deg"] == pytest.approx(3.0, abs=0.3)  # the odometry drifts a little
+    assert len(report["points"]) == 4 and report["rmse_m"] < 0.1
+    start = read_tum(tmp_path / "m" / "optimised-00-synthetic.tum").poses[0]
+    assert np.hypot(*(start[:2] - target[0])) < 0.05  # the start node moved to its chosen-frame place
+
+    csv.write_text("1,2,3,4\n", encoding="utf-8")
+    r = CliRunner().invoke(app, ["build-map", str(tmp_path), "--out", str(tmp_path / "m2"), "--anchor-points", str(csv)])
+    assert r.exit_code != 0 and "at least 2 points" in r.output

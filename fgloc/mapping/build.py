@@ -5,7 +5,8 @@ at the start, else re-based to the identity), and the BEV lane mask of every ``f
 (the graph's nodes). Keyframe submaps give loop-closure candidates inside and across recordings; the
 verified ones become robust between factors; Levenberg-Marquardt corrects the poses; the masks are
 accumulated again on the corrected poses into the map (``P(paint)``; only the BEV within
-``mapping.max_range_m`` ahead when set), thresholded into ``lanes.png``.
+``mapping.max_range_m`` ahead when set), thresholded into ``lanes.png``. With hand-marked anchor points
+(:mod:`fgloc.mapping.anchor`) the graph is solved again with them, so the map is written in their frame.
 """
 from __future__ import annotations
 
@@ -32,6 +33,7 @@ from .accumulate import (
     observed_region,
     within_range,
 )
+from .anchor import AnchorFit, fit_anchor, point_anchors, point_residuals
 from .loops import Candidate, Submap, Verification, build_submaps, find_candidates, planted_candidate, verify
 from .posegraph import Closure, closure_residuals, optimise
 
@@ -69,6 +71,7 @@ class MapBuild:
     closures: list[Closure]
     graph: dict
     report: dict = field(default_factory=dict)
+    anchor_fit: AnchorFit | None = None  # the SE(2) applied to ``optimised`` (built -> chosen frame), if any
 
 
 def track_recording(rec: Recording, cfg: PipelineConfig, anchor: str = "start", max_frames: int | None = None,
@@ -113,16 +116,46 @@ def map_grid_for(poses: np.ndarray, bev: BevGrid, resolution: float, margin: flo
     return MapGrid.around(np.concatenate([corners.reshape(-1, 2), poses[:, :2]]), resolution, margin)
 
 
-def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", progress: bool = True,
-              resolution: float | None = None) -> MapBuild:
-    """Closures, pose graph and map from tracked recordings (:func:`track_recording`)."""
-    mc = cfg.mapping
-    bev = BevGrid.from_config(cfg.bev)
-    recording = np.concatenate([np.full(len(tr.t), i) for i, tr in enumerate(tracks)])
-    odometry = np.concatenate([tr.odometry for tr in tracks])
+def all_masks(tracks: list[Track], bev: BevGrid) -> PackedMasks:
+    """The masks of all tracks, in node order."""
     masks = PackedMasks(bev.shape)
     for tr in tracks:
         masks.extend(tr.masks)
+    return masks
+
+
+def accumulate_map(tracks: list[Track], recording: np.ndarray, poses: np.ndarray, masks: PackedMasks,
+                   cfg: PipelineConfig, resolution: float | None = None
+                   ) -> tuple[LaneMap, np.ndarray, np.ndarray, MapGrid]:
+    """The node ``masks`` accumulated at ``poses``: thresholded map, ``P(paint)``, observed region, grid."""
+    mc = cfg.mapping
+    bev = BevGrid.from_config(cfg.bev)
+    grid = map_grid_for(poses, bev, resolution or mc.resolution, mc.margin_m)
+    near = [within_range(tr.seen, bev, mc.max_range_m) for tr in tracks]  # the map; submaps match on all of it
+    acc = accumulate(grid, bev, poses, masks, [near[r] for r in recording])
+    prob = acc.probability(mc.min_observations)
+    return lane_map_from_probability(prob, grid, mc.paint_threshold), prob, acc.obs >= mc.min_observations, grid
+
+
+def start_priors(tracks: list[Track], starts: np.ndarray, anchor: str, mc, first_too: bool = False) -> list:
+    """(node, pose, covariance) start priors: each recording's own; with ``anchor`` none the later
+    recordings' (and with ``first_too`` the first's) are as wide as the closure gate."""
+    wide = np.diag(np.square([mc.gate_radius_m, mc.gate_radius_m, np.radians(mc.gate_yaw_deg)]))
+    return [(int(starts[i]), tr.prior[0], wide if anchor == "none" and (i > 0 or first_too) else tr.prior[1])
+            for i, tr in enumerate(tracks)]
+
+
+def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", progress: bool = True,
+              resolution: float | None = None, anchor_points: np.ndarray | None = None) -> MapBuild:
+    """Closures, pose graph and map from tracked recordings (:func:`track_recording`); with
+    ``anchor_points`` ((N, 4) ``x_built, y_built, x_map, y_map``, see :mod:`fgloc.mapping.anchor`; built =
+    the frame this build has without them) the graph is solved again with the points as factors."""
+    mc = cfg.mapping
+    fit = None if anchor_points is None else fit_anchor(anchor_points)  # bad points fail before the work
+    bev = BevGrid.from_config(cfg.bev)
+    recording = np.concatenate([np.full(len(tr.t), i) for i, tr in enumerate(tracks)])
+    odometry = np.concatenate([tr.odometry for tr in tracks])
+    masks = all_masks(tracks, bev)
     seen = [tr.seen for tr in tracks]
     starts = np.concatenate([[0], np.cumsum([len(tr.t) for tr in tracks])[:-1]])
 
@@ -137,25 +170,22 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
     if planted is not None and verifications[-1].accepted:
         log.error("the planted false loop-closure candidate was ACCEPTED: the verifier is too lax")
 
-    priors = []
-    for i, tr in enumerate(tracks):
-        pose, cov = tr.prior
-        if anchor == "none" and i > 0:  # placed by the closures, not by a shared origin
-            cov = np.diag(np.square([mc.gate_radius_m, mc.gate_radius_m, np.radians(mc.gate_yaw_deg)]))
-        priors.append((int(starts[i]), pose, cov))
+    priors = start_priors(tracks, starts, anchor, mc)
     optimised, graph = optimise(odometry, recording, priors, closures, mc)
+    if fit is not None:  # solve again with the points, the start priors wide: the points place the map
+        anchors = point_anchors(anchor_points, optimised)
+        wide = start_priors(tracks, starts, "none", mc, first_too=True)
+        optimised, graph = optimise(odometry, recording, wide, closures, mc, anchors=anchors,
+                                    start=fit.apply(optimised))
+        fit.after, fit.nodes = point_residuals(anchors, optimised), [a.node for a in anchors]
     graph["closure_residuals"] = closure_residuals(optimised, closures).tolist()
     gnc = iter(graph.pop("gnc_weights"))
-
-    grid = map_grid_for(optimised, bev, resolution or mc.resolution, mc.margin_m)
-    near = [within_range(v, bev, mc.max_range_m) for v in seen]  # the map; submaps match on all of it
-    acc = accumulate(grid, bev, optimised, masks, [near[r] for r in recording])
-    prob = acc.probability(mc.min_observations)
-    lanes = lane_map_from_probability(prob, grid, mc.paint_threshold)
     graph["closure_gnc_weights"] = [next(gnc) if v.accepted and not c.planted else None
                                     for c, v in zip(candidates, verifications)]
-    result = MapBuild(lanes, prob, acc.obs >= mc.min_observations, grid, tracks, recording, odometry, optimised,
-                      submaps, candidates, verifications, closures, graph)
+
+    lanes, prob, observed, grid = accumulate_map(tracks, recording, optimised, masks, cfg, resolution)
+    result = MapBuild(lanes, prob, observed, grid, tracks, recording, odometry, optimised,
+                      submaps, candidates, verifications, closures, graph, anchor_fit=fit)
     result.report = make_report(result, anchor)
     return result
 
@@ -201,7 +231,9 @@ def make_report(result: MapBuild, anchor: str = "start") -> dict:
         rows.append(row)
     real = [r for r in rows if not r["planted"]]
     planted = [r for r in rows if r["planted"]]
-    return {"recordings": [tr.name for tr in result.tracks], "nodes": len(result.recording),
+    return {"recordings": [tr.name for tr in result.tracks], "anchor": anchor,
+            "anchor_points": None if result.anchor_fit is None else result.anchor_fit.report(),
+            "nodes": len(result.recording),
             "submaps": len(result.submaps), "proposed": len(real), "accepted": sum(r["accepted"] for r in real),
             "rejected": sum(not r["accepted"] for r in real),
             "planted_false_candidate": planted[0] if planted else None,
@@ -234,6 +266,7 @@ __all__ = [
     "ANCHORS",
     "MapBuild",
     "Track",
+    "accumulate_map",
     "build_map",
     "map_grid_for",
     "track_recording",

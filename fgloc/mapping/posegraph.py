@@ -6,6 +6,9 @@ one index space). Factors, all built in :func:`build_graph`:
 - ``PriorFactorPose2(X(first of each recording))`` - its start prior (Gaussian);
 - ``BetweenFactorPose2(X(k), X(k+1))`` - the odometry motion between consecutive nodes of one
   recording, std ``odometry_sigma_*_per_m`` x the distance moved (floored), Gaussian;
+- ``BetweenFactorPose2(X(k), A(i))`` + ``PoseTranslationPrior2D(A(i))`` - each hand-marked anchor point
+  (:class:`PointAnchor`): the point, fixed in node k's frame, must land on its chosen-frame position, std
+  ``anchor_point_sigma_m``, Gaussian (:func:`add_point_anchors`);
 - ``BetweenFactorPose2(X(a), X(b))`` - each accepted loop closure (the registered relative pose), std
   ``closure_sigma``, robust so that one wrong closure cannot bend the map (below).
 
@@ -23,7 +26,7 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import X
+from gtsam.symbol_shorthand import A, X
 
 from ..backend.graph import map_to_local_cov, pose2, to_array
 from ..geometry import between
@@ -36,6 +39,28 @@ class Closure:
     relative: np.ndarray     # (3,) pose of X(b) in X(a)'s frame
 
 
+@dataclass
+class PointAnchor:
+    node: int                # the node that carries the point
+    local: np.ndarray        # (2,) the point in that node's frame
+    target: np.ndarray       # (2,) where it must be, map frame
+
+
+def add_point_anchors(g: gtsam.NonlinearFactorGraph, init: gtsam.Values | None, anchors: list[PointAnchor],
+                      sigma: float) -> None:
+    """Each anchor as a pose ``A(i)`` held at the point in its node's frame (a tight between factor) whose
+    translation has the chosen-frame prior (``PoseTranslationPrior2D``, std ``sigma``): standard factors,
+    so GNC can clone them (a Python ``CustomFactor`` cannot be cloned)."""
+    held = gtsam.noiseModel.Diagonal.Sigmas(np.array([1e-4, 1e-4, 1e-5]))
+    noise = gtsam.noiseModel.Isotropic.Sigma(2, sigma)
+    for i, a in enumerate(anchors):
+        at = gtsam.Pose2(float(a.local[0]), float(a.local[1]), 0.0)
+        g.add(gtsam.BetweenFactorPose2(X(a.node), A(i), at, held))
+        g.add(gtsam.PoseTranslationPrior2D(A(i), gtsam.Point2(*np.asarray(a.target, float)), noise))
+        if init is not None:
+            init.insert(A(i), init.atPose2(X(a.node)).compose(at))
+
+
 def odometry_sigmas(delta: np.ndarray, cfg) -> np.ndarray:
     """(3,) std of one odometry edge moving ``delta`` (x m, y m, yaw rad), ``cfg``: MappingConfig."""
     d = float(np.hypot(delta[0], delta[1]))
@@ -44,10 +69,12 @@ def odometry_sigmas(delta: np.ndarray, cfg) -> np.ndarray:
 
 
 def build_graph(poses: np.ndarray, recording: np.ndarray, priors: list[tuple[int, np.ndarray, np.ndarray]],
-                closures: list[Closure], cfg, robust: bool = True) -> gtsam.NonlinearFactorGraph:
+                closures: list[Closure], cfg, robust: bool = True, anchors: list[PointAnchor] = (),
+                init: gtsam.Values | None = None) -> gtsam.NonlinearFactorGraph:
     """The graph over nodes ``poses (N, 3)`` (odometry, map frame) of recordings ``recording (N,)``;
-    ``priors``: (node, pose, map-frame covariance). The closures come last, with the Cauchy / Huber kernel
-    when configured and ``robust``."""
+    ``priors``: (node, pose, map-frame covariance); ``anchors``: hand-marked points (their helper poses
+    are added to ``init``). The closures come last, with the Cauchy / Huber kernel when configured and
+    ``robust``."""
     g = gtsam.NonlinearFactorGraph()
     for k, pose, cov in priors:
         g.add(gtsam.PriorFactorPose2(X(k), pose2(pose),
@@ -56,6 +83,7 @@ def build_graph(poses: np.ndarray, recording: np.ndarray, priors: list[tuple[int
         delta = between(poses[k], poses[k + 1])
         g.add(gtsam.BetweenFactorPose2(X(int(k)), X(int(k) + 1), pose2(delta),
                                        gtsam.noiseModel.Diagonal.Sigmas(odometry_sigmas(delta, cfg))))
+    add_point_anchors(g, init, list(anchors), cfg.anchor_point_sigma_m)
     sxy, syaw = cfg.closure_sigma
     noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sxy, sxy, syaw]))
     if robust and cfg.robust_kernel in ("cauchy", "huber"):
@@ -68,13 +96,14 @@ def build_graph(poses: np.ndarray, recording: np.ndarray, priors: list[tuple[int
 
 
 def optimise(poses: np.ndarray, recording: np.ndarray, priors, closures: list[Closure], cfg,
-             max_iterations: int = 100) -> tuple[np.ndarray, dict]:
-    """Solve from the odometry poses; returns (optimised poses (N, 3), stats with each closure's weight:
-    the GNC inlier weight, or 1 with a fixed kernel)."""
+             max_iterations: int = 100, anchors: list[PointAnchor] = (), start: np.ndarray | None = None
+             ) -> tuple[np.ndarray, dict]:
+    """Solve from ``start`` (default: the odometry poses); returns (optimised poses (N, 3), stats with
+    each closure's weight: the GNC inlier weight, or 1 with a fixed kernel)."""
     init = gtsam.Values()
-    for k, p in enumerate(poses):
+    for k, p in enumerate(poses if start is None else start):
         init.insert(X(k), pose2(p))
-    g = build_graph(poses, recording, priors, closures, cfg)
+    g = build_graph(poses, recording, priors, closures, cfg, anchors=anchors, init=init)
     weights = np.ones(len(closures))
     if cfg.robust_kernel == "gnc" and closures:
         n_fixed = int(g.size()) - len(closures)
