@@ -15,7 +15,7 @@ on the GT poses (lane masks only) and on the optimised poses rigidly aligned to 
 error of the verified relative poses against GT. ``--localize N`` localises N frames of a fresh lap
 (seed + 1) on the built map, on the true map and on the masks accumulated on the GT poses (``<keep>-gt``;
 the floor for any pose-graph or anchoring fix) with fgloc.pipeline.localize_recording and prints the
-lateral errors. ``--anchor-points N`` simulates N hand-marked points (N graph nodes spread evenly along
+lateral errors, whole run and after the first SETTLE_S s. ``--anchor-points N`` simulates N hand-marked points (N graph nodes spread evenly along
 the first lap: their optimised position paired with their GT position, what a team gets by marking N
 surveyed spots), builds again with them (fgloc.mapping.build_map anchor_points) and prints the fit and the
 same table for the anchored map; with ``--localize`` the fresh lap is also localised on the start-pose-anchored
@@ -141,6 +141,9 @@ def simulated_anchor_points(result, gt: Trajectory, laps: float, n: int) -> np.n
     return np.column_stack([result.optimised[nodes, :2], g[nodes, :2]])
 
 
+SETTLE_S = 6.0  # the convergence from the start sigma, the same on every map
+
+
 def localize(n: int, maps: dict[str, Path], data: Path, fps: float, seed: int, route: str, cfg, out_root: Path) -> None:
     from fgloc.pipeline import localize_recording
 
@@ -149,8 +152,11 @@ def localize(n: int, maps: dict[str, Path], data: Path, fps: float, seed: int, r
         out = out_root / f"localize-{label.replace(' ', '-')}"
         s = localize_recording(dataclasses.replace(rec, map_path=m), cfg, out, max_frames=n, progress=False)
         lat = s["metrics"]["vehicle_frame"]["lateral_m"]
+        e = np.genfromtxt(out / "errors.csv", delimiter=",", names=True)
+        late = e["lateral"][e["t"] >= e["t"][0] + SETTLE_S]
         print(f"  on the {label:<18}: {s['frames']} frames, lateral error median {100 * lat['median']:.1f} cm, "
-              f"p95 {100 * lat['p95']:.1f} cm, rmse {100 * lat['rmse']:.1f} cm")
+              f"p95 {100 * lat['p95']:.1f} cm, rmse {100 * lat['rmse']:.1f} cm; after the first {SETTLE_S:g} s: "
+              f"mae {100 * np.mean(np.abs(late)):.1f} cm, rmse {100 * np.sqrt(np.mean(late ** 2)):.1f} cm")
 
 
 def main() -> None:

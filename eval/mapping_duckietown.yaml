@@ -2,8 +2,15 @@
 #   python -m fgloc build-map ../shared/data/duckietown-autobot04 --out /tmp/duck-map \
 #       --config eval/mapping_duckietown.yaml --camera configs/cameras/duckietown-autobot04.yaml
 # Every length of the mapping section is the kart default scaled to the robot (about 1/10).
-bev: {x_min: 0.1, x_max: 0.6, y_max: 0.25, resolution: 0.002}
+bev: {x_min: 0.12, x_max: 0.6, y_max: 0.30, resolution: 0.002}  # as configs/duckietown.yaml: the VO needs it (x_min 0.1, y_max 0.25: 1.09 m median error vs GT, 0.30 here)
 lanes: {preset: duckietown}
+odometry:                          # as configs/duckietown.yaml (without it the default pitch monitor
+  frontend: orb                    # "corrected" the pitch by 12 deg and the VO ran 1.5 m off)
+  max_translation: 0.15
+  keyframe_distance: 0.1
+  keyframe_angle: 0.2
+  restart_after_gap: false
+  pitch_monitor: false
 mapping:
   resolution: 0.005
   frame_step: 2
