@@ -177,10 +177,10 @@ def main() -> None:
     ap.add_argument("--config", type=Path, default=REPO / "eval" / "mapping_sim.yaml",
                     help="mapping config (the pose-graph noise calibrated on these laps)")
     ap.add_argument("--set", action="append", default=[])
-    ap.add_argument("--duckietown", action="store_true", help="only the real Duckietown run")
+    ap.add_argument("--duckietown", action="store_true", help="only the real Duckietown run (eval/mapping_duckietown.yaml + --set)")
     args = ap.parse_args()
     if args.duckietown:
-        duckietown(args.cache)
+        duckietown(args.cache, args.set)
         return
     cfg = load_config(args.config, [f"mapping.frame_step={max(1, round(args.fps / 10))}", *args.set])
     rec = recording(args.data / f"{args.route}-{args.laps:g}laps-{args.fps:g}fps-{args.seed}", args.laps, args.fps,
@@ -260,7 +260,7 @@ def main() -> None:
                  args.keep.parent)
 
 
-def duckietown(cache: Path | None) -> None:
+def duckietown(cache: Path | None, overrides: list[str] = ()) -> None:
     """The real Duckietown run: build with eval/mapping_duckietown.yaml and the calibrated camera; trajectory
     error vs GT before / after closure (GT with y < 0 excluded: watchtower error, see the data README) and
     the built paint's distance to the town map's paint."""
@@ -270,7 +270,7 @@ def duckietown(cache: Path | None) -> None:
         return
     from fgloc.formats.camera import read_camera
 
-    cfg = load_config(REPO / "eval" / "mapping_duckietown.yaml")
+    cfg = load_config(REPO / "eval" / "mapping_duckietown.yaml", overrides)
     rec = dataclasses.replace(read_recording(data),
                               camera=read_camera(REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"))
     if cache is not None and cache.is_file():
