@@ -180,7 +180,7 @@ def main() -> None:
     ap.add_argument("--duckietown", action="store_true", help="only the real Duckietown run (eval/mapping_duckietown.yaml + --set)")
     args = ap.parse_args()
     if args.duckietown:
-        duckietown(args.cache, args.set)
+        duckietown(args.cache, args.set, args.anchor_points)
         return
     cfg = load_config(args.config, [f"mapping.frame_step={max(1, round(args.fps / 10))}", *args.set])
     rec = recording(args.data / f"{args.route}-{args.laps:g}laps-{args.fps:g}fps-{args.seed}", args.laps, args.fps,
@@ -260,10 +260,11 @@ def main() -> None:
                  args.keep.parent)
 
 
-def duckietown(cache: Path | None, overrides: list[str] = ()) -> None:
+def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int = 0) -> None:
     """The real Duckietown run: build with eval/mapping_duckietown.yaml and the calibrated camera; trajectory
     error vs GT before / after closure (GT with y < 0 excluded: watchtower error, see the data README) and
-    the built paint's distance to the town map's paint."""
+    the built paint's distance to the town map's paint. ``anchor_points`` N: also the build anchored by N
+    nodes spread along the run (GT y >= 0), their built position paired with their GT position."""
     data = Path(os.environ.get("FGLOC_DATA", REPO.parent / "shared" / "data")) / "duckietown-autobot04"
     if not data.is_dir():
         print(f"{data} is absent: no Duckietown figures")
@@ -301,6 +302,19 @@ def duckietown(cache: Path | None, overrides: list[str] = ()) -> None:
               f"{100 * np.median(ea):.1f} cm, max {100 * ea.max():.1f} cm")
     truth = read_map(data / "map")
     chamfer_line("built map (start-pose frame)", result.lane_map, result.observed, truth)
+    if anchor_points:
+        g, _ = interpolate_poses(rec.groundtruth.t, rec.groundtruth.poses, track.t)
+        ok = np.flatnonzero(g[:, 1] >= 0)
+        nodes = ok[np.linspace(0, len(ok) - 1, anchor_points).astype(int)]
+        pts = np.column_stack([result.optimised[nodes, :2], g[nodes, :2]])
+        anchored = build_map([track], cfg, anchor="start", progress=False, anchor_points=pts)
+        f = anchored.report["anchor_points"]
+        a = associate(Trajectory(track.t, anchored.optimised), rec.groundtruth)
+        keep = a.gt[:, 1] >= 0
+        e = np.linalg.norm(a.est[keep, :2] - a.gt[keep, :2], axis=1)
+        print(f"  anchored by {anchor_points} GT points (rigid fit residual rmse {100 * f['rigid_rmse_m']:.1f} cm, after "
+              f"{100 * f['rmse_m']:.1f} cm): trajectory error median {100 * np.median(e):.1f} cm, max {100 * e.max():.1f} cm")
+        chamfer_line(f"built map ({anchor_points} points)", anchored.lane_map, anchored.observed, truth)
     a = associate(Trajectory(track.t, result.optimised), rec.groundtruth)
     chamfer_line("map on GT poses (masks + BEV only)", *map_on(a.gt, [track], cfg), truth)
 
