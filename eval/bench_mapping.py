@@ -3,6 +3,7 @@
     OMP_NUM_THREADS=1 python eval/bench_mapping.py [--laps 3] [--fps 30] [--seed 1] [--data /tmp/fgloc-mapping]
         [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600] [--anchor-points 4]
         [--config eval/mapping_sim.yaml] [--set section.key=value ...]
+    OMP_NUM_THREADS=1 python eval/bench_mapping.py --duckietown [--anchor-points 8] [--set section.key=value ...]
 
 Renders ``--laps`` laps of ``maps/rdw-practice`` (route lap-left, realistic preset) into ``--data`` once and
 reuses them. Prints how the VO's relative-pose error grows with node distance (the evidence for the
