@@ -8,6 +8,10 @@
   heading change of the visual odometry over short windows best correlates with the GT's (yaw is the VO's
   most accurate output and needs no map or scale).
 * :func:`diagnostic_summary`: a trajectory scored on the GT clock, without the inconsistent GT poses.
+* :func:`estimate_heading_vs_motion`: an estimate's heading against the direction of the GT's motion, on the
+  same samples as :func:`heading_vs_motion_mae`: whether a heading error is the GT's or the estimate's.
+
+    python eval/gt_quality.py ESTIMATE.tum RECORDING [--chord 5] [--offset 0.0]
 
 The checks only use the GT and the VO, never a localisation result, so scoring with them cannot favour a
 back end.
@@ -91,3 +95,42 @@ def diagnostic_summary(est, gt, offset: float, exclude_y_below: float | None = 0
     if consistent_only:
         keep &= gt_consistent(gt, a.t)
     return summarize_association(a, keep=keep)
+
+
+def estimate_heading_vs_motion(est, gt, keep_fn=None, max_angle: float = np.radians(30.0), chord: int = 2,
+                               min_chord_m: float = 0.01, offset: float = 0.0) -> dict:
+    """Over the GT samples :func:`heading_vs_motion_mae` uses: mean and MAE (rad) of (estimate heading at
+    that time - GT motion direction) and of (GT heading - GT motion direction). The motion direction is
+    noisy too, so each MAE holds its noise; an estimate MAE well above the GT's is the estimate's own.
+    ``offset``: added to the estimate's (camera clock) times."""
+    e_gt, long_enough = _heading_minus_motion(gt, chord, min_chord_m)
+    use = long_enough & (np.abs(e_gt) <= max_angle)
+    if keep_fn is not None:
+        use &= np.asarray(keep_fn(gt.poses), bool)
+    t = est.t + offset
+    use &= (gt.t >= t[0]) & (gt.t <= t[-1])
+    yaw = np.unwrap(est.poses[:, 2])
+    est_yaw = np.interp(gt.t[use], t, yaw)
+    motion = gt.poses[use, 2] - e_gt[use]
+    e_est = wrap_angle(est_yaw - motion)
+    return {"n": int(use.sum()), "estimate_mean_rad": float(np.mean(e_est)), "estimate_mae_rad": float(np.mean(np.abs(e_est))),
+            "gt_mean_rad": float(np.mean(e_gt[use])), "gt_mae_rad": float(np.mean(np.abs(e_gt[use])))}
+
+
+if __name__ == "__main__":
+    import argparse
+
+    from fgloc.formats.recording import read_recording
+    from fgloc.formats.trajectory import read_tum
+
+    ap = argparse.ArgumentParser(description="an estimate's heading vs the GT's motion direction (GT y >= 0)")
+    ap.add_argument("estimate", help="TUM trajectory")
+    ap.add_argument("recording", help="recording folder with groundtruth.tum")
+    ap.add_argument("--chord", type=int, default=2, help="GT samples either side for the motion direction")
+    ap.add_argument("--offset", type=float, default=0.0, help="s added to the estimate's times (camera -> GT clock)")
+    args = ap.parse_args()
+    r = estimate_heading_vs_motion(read_tum(args.estimate), read_recording(args.recording).groundtruth,
+                                   lambda p: p[:, 1] >= 0.0, chord=args.chord, offset=args.offset)
+    print(f"{r['n']} GT samples (y >= 0, heading within 30 deg of the motion, chord {args.chord}): vs the GT motion "
+          f"direction, estimate heading mean {r['estimate_mean_rad']:+.3f} rad, MAE {r['estimate_mae_rad']:.3f}; "
+          f"GT heading mean {r['gt_mean_rad']:+.3f}, MAE {r['gt_mae_rad']:.3f}")

@@ -67,3 +67,17 @@ def test_duckietown_gt_segment_starts_are_inconsistent_and_the_camera_lags():
     vo, _ = dead_reckon(rec, cfg, max_frames=200, progress=False)
     off, corr = gq.clock_offset(vo, rec.groundtruth, keep_fn=lambda p: p[:, 1] >= 0.0)
     assert -0.15 <= off <= -0.04 and corr > 0.7
+
+
+def test_estimate_heading_vs_motion_separates_an_estimate_bias_from_the_gt():
+    gt = _wiggle(np.arange(0.0, 20.0, 1 / 15))
+    t = np.arange(0.5, 19.5, 1 / 30)
+    truth = _wiggle(t)
+    biased = Trajectory(t, truth.poses + [0.0, 0.0, 0.05])  # heading 0.05 rad off, path exact
+    r = _gq().estimate_heading_vs_motion(biased, gt, chord=1)
+    exact = _gq().estimate_heading_vs_motion(truth, gt, chord=1)
+    # an exact estimate scores what the GT scores against its own (curving) chords
+    assert exact["estimate_mae_rad"] == pytest.approx(exact["gt_mae_rad"], abs=0.005)
+    assert exact["estimate_mean_rad"] == pytest.approx(exact["gt_mean_rad"], abs=0.005)
+    assert r["estimate_mean_rad"] - r["gt_mean_rad"] == pytest.approx(0.05, abs=0.005)
+    assert r["estimate_mae_rad"] > exact["estimate_mae_rad"] + 0.01
