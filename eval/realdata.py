@@ -138,7 +138,8 @@ def localisation_rows(results: list[dict]) -> list[list[str]]:
 def diagnostic_rows(results: list[dict], gt, offset: float) -> list[list[str]]:
     """Each Duckietown trajectory scored three ways: as in the main table (GT y < 0 excluded), on the GT
     clock (``offset`` s added to the camera stamps), and on the GT clock without the GT poses that fail
-    :func:`gt_quality.gt_consistent`: lateral MAE, heading MAE (rad), longitudinal RMSE, max error (m)."""
+    :func:`gt_quality.gt_consistent`: lateral MAE, heading MAE (rad), longitudinal RMSE, max error (m); and
+    the heading against the GT's direction of motion (:func:`gt_quality.estimate_heading_vs_motion`)."""
     from fgloc.formats.trajectory import read_tum
     gq = _tool("gt_quality", "eval")
     rows = []
@@ -153,6 +154,8 @@ def diagnostic_rows(results: list[dict], gt, offset: float) -> list[list[str]]:
             cells.append(f"{m['frames']['used']}: {_f(v['lateral_m']['mae'])} / "
                          f"{_f(math.radians(v['heading_deg']['mae']))} / {_f(v['longitudinal_m']['rmse'])} / "
                          f"{_f(m['ate']['translation_m']['max'])}")
+        h = gq.estimate_heading_vs_motion(read_tum(tum), gt, lambda p: p[:, 1] >= 0.0, offset=offset)
+        cells.append(f"{h['n']}: {h['estimate_mean_rad']:+.3f} / {h['estimate_mae_rad']:.3f} ({h['gt_mae_rad']:.3f})")
         rows.append(cells)
     return rows
 
@@ -201,9 +204,13 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
                "watchtower segment start, where the GT heading sweeps through ~100 deg while the robot drives "
                f"straight. Elsewhere (scored frames) the GT heading and the GT motion direction differ by "
                f"{diag['gt_heading_vs_motion_rad']:.3f} rad MAE, the same order as the heading target (0.05 rad)."),
+               ("* The estimate against the same motion direction (last column; GT clock, GT samples that pass the "
+               "self-check, `estimate_heading_vs_motion`): well above the GT's own heading there, so most of the "
+               "heading error is the estimate's, not the GT's."),
                "", "Each cell: frames scored: lateral MAE m / heading MAE rad / longitudinal RMSE m / max error m.", "",
                ("| recording | back end | as above (camera clock, GT y < 0 excluded) | on the GT clock | "
-               "GT clock, inconsistent GT also excluded |"), "|---|---|---|---|---|"]
+               "GT clock, inconsistent GT also excluded | heading vs GT motion direction: GT samples: estimate mean / "
+               "MAE rad (GT heading MAE) |"), "|---|---|---|---|---|---|"]
         md += ["| " + " | ".join(r) + " |" for r in diag["rows"]]
         md += [""]
     md += [
