@@ -16,10 +16,11 @@ on the GT poses (lane masks only) and on the optimised poses rigidly aligned to 
 error of the verified relative poses against GT. ``--localize N`` localises N frames of a fresh lap
 (seed + 1) on the built map, on the true map and on the masks accumulated on the GT poses (``<keep>-gt``;
 the floor for any pose-graph or anchoring fix) with fgloc.pipeline.localize_recording and prints the
-lateral errors, whole run and after the first SETTLE_S s. ``--anchor-points N`` simulates N hand-marked points (N graph nodes spread evenly along
-the first lap: their optimised position paired with their GT position, what a team gets by marking N
-surveyed spots), builds again with them (fgloc.mapping.build_map anchor_points) and prints the fit and the
-same table for the anchored map; with ``--localize`` the fresh lap is also localised on the start-pose-anchored
+lateral errors, whole run and after the first SETTLE_S s. ``--anchor-points N`` simulates N hand-marked
+points (N graph nodes spread evenly along the first lap: their optimised position paired with their GT
+position, what a team gets by marking N surveyed spots), builds again with them (fgloc.mapping.build_map
+anchor_points) and prints the fit and the same table for the anchored map; with ``--localize`` the fresh
+lap is also localised on the start-pose-anchored
 map (``<keep>-start``) for the before / after.
 """
 from __future__ import annotations
@@ -178,7 +179,8 @@ def main() -> None:
     ap.add_argument("--config", type=Path, default=REPO / "eval" / "mapping_sim.yaml",
                     help="mapping config (the pose-graph noise calibrated on these laps)")
     ap.add_argument("--set", action="append", default=[])
-    ap.add_argument("--duckietown", action="store_true", help="only the real Duckietown run (eval/mapping_duckietown.yaml + --set)")
+    ap.add_argument("--duckietown", action="store_true",
+                    help="only the real Duckietown run (eval/mapping_duckietown.yaml + --set)")
     args = ap.parse_args()
     if args.duckietown:
         duckietown(args.cache, args.set, args.anchor_points)
@@ -225,7 +227,8 @@ def main() -> None:
         f = r["anchor_points"]
         print(f"anchored by {len(f['points'])} simulated points: rigid fit {100 * f['transform']['x_m']:.1f}, "
               f"{100 * f['transform']['y_m']:.1f} cm, {f['transform']['yaw_deg']:.3f} deg, residual rmse "
-              f"{100 * f['rigid_rmse_m']:.1f} cm (" + ", ".join(f"{100 * p['rigid_residual_m']:.1f}" for p in f["points"])
+              f"{100 * f['rigid_rmse_m']:.1f} cm ("
+              + ", ".join(f"{100 * p['rigid_residual_m']:.1f}" for p in f["points"])
               + f"); after the graph with them {100 * f['rmse_m']:.1f} cm")
     truth = read_map(MAP)
     print("painted-line chamfer distance, both directions pooled:")
@@ -292,7 +295,8 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
             print(f"  closure s {c['a_s_m']:.2f} m <-> {c['b_s_m']:.2f} m: {'accepted' if c['accepted'] else c['reason']}, "
                   f"fitness {c['fitness']:.2f}, rmse {100 * c['rmse_m']:.1f} cm, correction {100 * c['correction_m']:.0f} cm, "
                   f"residual {100 * c.get('residual_m', np.nan):.1f} cm, GNC weight {c.get('gnc_weight')}")
-    for label, poses in (("before", result.odometry), ("after", result.optimised)):
+
+    def trajectory_line(label: str, poses: np.ndarray) -> None:
         a = associate(Trajectory(track.t, poses), rec.groundtruth)
         keep = a.gt[:, 1] >= 0
         e = np.linalg.norm(a.est[keep, :2] - a.gt[keep, :2], axis=1)
@@ -301,6 +305,9 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
         print(f"  trajectory error vs GT (y >= 0) {label:<6}: median {100 * np.median(e):.1f} cm, "
               f"p95 {100 * np.percentile(e, 95):.1f} cm, max {100 * e.max():.1f} cm; SE(2)-aligned median "
               f"{100 * np.median(ea):.1f} cm, max {100 * ea.max():.1f} cm")
+
+    trajectory_line("before", result.odometry)
+    trajectory_line("after", result.optimised)
     truth = read_map(data / "map")
     chamfer_line("built map (start-pose frame)", result.lane_map, result.observed, truth)
     if anchor_points:
@@ -310,11 +317,9 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
         pts = np.column_stack([result.optimised[nodes, :2], g[nodes, :2]])
         anchored = build_map([track], cfg, anchor="start", progress=False, anchor_points=pts)
         f = anchored.report["anchor_points"]
-        a = associate(Trajectory(track.t, anchored.optimised), rec.groundtruth)
-        keep = a.gt[:, 1] >= 0
-        e = np.linalg.norm(a.est[keep, :2] - a.gt[keep, :2], axis=1)
-        print(f"  anchored by {anchor_points} GT points (rigid fit residual rmse {100 * f['rigid_rmse_m']:.1f} cm, after "
-              f"{100 * f['rmse_m']:.1f} cm): trajectory error median {100 * np.median(e):.1f} cm, max {100 * e.max():.1f} cm")
+        print(f"  anchored by {anchor_points} GT points: rigid fit residual rmse {100 * f['rigid_rmse_m']:.1f} cm, "
+              f"after the graph with them {100 * f['rmse_m']:.1f} cm")
+        trajectory_line(f"{anchor_points} points", anchored.optimised)
         chamfer_line(f"built map ({anchor_points} points)", anchored.lane_map, anchored.observed, truth)
     a = associate(Trajectory(track.t, result.optimised), rec.groundtruth)
     chamfer_line("map on GT poses (masks + BEV only)", *map_on(a.gt, [track], cfg), truth)

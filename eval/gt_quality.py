@@ -32,16 +32,24 @@ def _heading_minus_motion(gt, chord: int, min_chord_m: float) -> tuple[np.ndarra
     return wrap_angle(p[:, 2] - np.arctan2(d[:, 1], d[:, 0])), np.hypot(d[:, 0], d[:, 1]) >= min_chord_m
 
 
+def _consistent_samples(gt, keep_fn, max_angle: float, chord: int, min_chord_m: float
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """(heading - motion direction per GT sample, the samples with a long enough chord, within ``max_angle``
+    and kept by ``keep_fn(poses)``)."""
+    e, long_enough = _heading_minus_motion(gt, chord, min_chord_m)
+    use = long_enough & (np.abs(e) <= max_angle)
+    if keep_fn is not None:
+        use &= np.asarray(keep_fn(gt.poses), bool)
+    return e, use
+
+
 def heading_vs_motion_mae(gt, keep_fn=None, max_angle: float = np.radians(30.0), chord: int = 2,
                           min_chord_m: float = 0.01) -> float:
     """Mean |GT heading - GT motion direction| (rad) over the GT samples that pass :func:`gt_consistent`
     (and ``keep_fn(poses)``): how well the GT's rotation and its positions agree. For a differential drive
     tracked at its axle the two are the same, so this is the scale below which a heading error measured
     against this GT means little (a tracked point off the axle adds ``atan(omega d / v)``)."""
-    e, long_enough = _heading_minus_motion(gt, chord, min_chord_m)
-    use = long_enough & (np.abs(e) <= max_angle)
-    if keep_fn is not None:
-        use &= np.asarray(keep_fn(gt.poses), bool)
+    e, use = _consistent_samples(gt, keep_fn, max_angle, chord, min_chord_m)
     return float(np.mean(np.abs(e[use])))
 
 
@@ -103,17 +111,15 @@ def estimate_heading_vs_motion(est, gt, keep_fn=None, max_angle: float = np.radi
     that time - GT motion direction) and of (GT heading - GT motion direction). The motion direction is
     noisy too, so each MAE holds its noise; an estimate MAE well above the GT's is the estimate's own.
     ``offset``: added to the estimate's (camera clock) times."""
-    e_gt, long_enough = _heading_minus_motion(gt, chord, min_chord_m)
-    use = long_enough & (np.abs(e_gt) <= max_angle)
-    if keep_fn is not None:
-        use &= np.asarray(keep_fn(gt.poses), bool)
+    e_gt, use = _consistent_samples(gt, keep_fn, max_angle, chord, min_chord_m)
     t = est.t + offset
     use &= (gt.t >= t[0]) & (gt.t <= t[-1])
     yaw = np.unwrap(est.poses[:, 2])
     est_yaw = np.interp(gt.t[use], t, yaw)
     motion = gt.poses[use, 2] - e_gt[use]
     e_est = wrap_angle(est_yaw - motion)
-    return {"n": int(use.sum()), "estimate_mean_rad": float(np.mean(e_est)), "estimate_mae_rad": float(np.mean(np.abs(e_est))),
+    return {"n": int(use.sum()), "estimate_mean_rad": float(np.mean(e_est)),
+            "estimate_mae_rad": float(np.mean(np.abs(e_est))),
             "gt_mean_rad": float(np.mean(e_gt[use])), "gt_mae_rad": float(np.mean(np.abs(e_gt[use])))}
 
 

@@ -147,14 +147,14 @@ def diagnostic_rows(results: list[dict], gt, offset: float) -> list[list[str]]:
         tum = Path(r.get("out", "")) / "trajectory.tum"
         if "error" in r or not tum.is_file():
             continue
-        cells = [r["job"], r["backend"]]
+        cells, est = [r["job"], r["backend"]], read_tum(tum)
         for off, cons in ((0.0, False), (offset, False), (offset, True)):
-            m = gq.diagnostic_summary(read_tum(tum), gt, off, 0.0, cons)
+            m = gq.diagnostic_summary(est, gt, off, 0.0, cons)
             v = m["vehicle_frame"]
             cells.append(f"{m['frames']['used']}: {_f(v['lateral_m']['mae'])} / "
                          f"{_f(math.radians(v['heading_deg']['mae']))} / {_f(v['longitudinal_m']['rmse'])} / "
                          f"{_f(m['ate']['translation_m']['max'])}")
-        h = gq.estimate_heading_vs_motion(read_tum(tum), gt, lambda p: p[:, 1] >= 0.0, offset=offset)
+        h = gq.estimate_heading_vs_motion(est, gt, lambda p: p[:, 1] >= 0.0, offset=offset)
         cells.append(f"{h['n']}: {h['estimate_mean_rad']:+.3f} / {h['estimate_mae_rad']:.3f} ({h['gt_mae_rad']:.3f})")
         rows.append(cells)
     return rows

@@ -15,8 +15,8 @@ The points file is a CSV with one correspondence per line, in metres::
     12.40,-3.05,12.47,-2.98
     ...
 
-``built`` = the start-anchored built frame, ``map`` = the chosen frame. A header line and ``#`` comments
-are allowed; at least 2 points, not all at one place.
+``built`` = the frame of the build without the points (``--anchor start`` or ``none``), ``map`` = the
+chosen frame. A header line and ``#`` comments are allowed; at least 2 points, not all at one place.
 """
 from __future__ import annotations
 

@@ -71,7 +71,7 @@ class MapBuild:
     closures: list[Closure]
     graph: dict
     report: dict = field(default_factory=dict)
-    anchor_fit: AnchorFit | None = None  # the SE(2) applied to ``optimised`` (built -> chosen frame), if any
+    anchor_fit: AnchorFit | None = None  # with anchor points: their rigid fit and residuals
 
 
 def track_recording(rec: Recording, cfg: PipelineConfig, anchor: str = "start", max_frames: int | None = None,
@@ -116,35 +116,6 @@ def map_grid_for(poses: np.ndarray, bev: BevGrid, resolution: float, margin: flo
     return MapGrid.around(np.concatenate([corners.reshape(-1, 2), poses[:, :2]]), resolution, margin)
 
 
-def all_masks(tracks: list[Track], bev: BevGrid) -> PackedMasks:
-    """The masks of all tracks, in node order."""
-    masks = PackedMasks(bev.shape)
-    for tr in tracks:
-        masks.extend(tr.masks)
-    return masks
-
-
-def accumulate_map(tracks: list[Track], recording: np.ndarray, poses: np.ndarray, masks: PackedMasks,
-                   cfg: PipelineConfig, resolution: float | None = None
-                   ) -> tuple[LaneMap, np.ndarray, np.ndarray, MapGrid]:
-    """The node ``masks`` accumulated at ``poses``: thresholded map, ``P(paint)``, observed region, grid."""
-    mc = cfg.mapping
-    bev = BevGrid.from_config(cfg.bev)
-    grid = map_grid_for(poses, bev, resolution or mc.resolution, mc.margin_m)
-    near = [within_range(tr.seen, bev, mc.max_range_m) for tr in tracks]  # the map; submaps match on all of it
-    acc = accumulate(grid, bev, poses, masks, [near[r] for r in recording])
-    prob = acc.probability(mc.min_observations)
-    return lane_map_from_probability(prob, grid, mc.paint_threshold), prob, acc.obs >= mc.min_observations, grid
-
-
-def start_priors(tracks: list[Track], starts: np.ndarray, anchor: str, mc, first_too: bool = False) -> list:
-    """(node, pose, covariance) start priors: each recording's own; with ``anchor`` none the later
-    recordings' (and with ``first_too`` the first's) are as wide as the closure gate."""
-    wide = np.diag(np.square([mc.gate_radius_m, mc.gate_radius_m, np.radians(mc.gate_yaw_deg)]))
-    return [(int(starts[i]), tr.prior[0], wide if anchor == "none" and (i > 0 or first_too) else tr.prior[1])
-            for i, tr in enumerate(tracks)]
-
-
 def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", progress: bool = True,
               resolution: float | None = None, anchor_points: np.ndarray | None = None) -> MapBuild:
     """Closures, pose graph and map from tracked recordings (:func:`track_recording`); with
@@ -155,7 +126,9 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
     bev = BevGrid.from_config(cfg.bev)
     recording = np.concatenate([np.full(len(tr.t), i) for i, tr in enumerate(tracks)])
     odometry = np.concatenate([tr.odometry for tr in tracks])
-    masks = all_masks(tracks, bev)
+    masks = PackedMasks(bev.shape)
+    for tr in tracks:
+        masks.extend(tr.masks)
     seen = [tr.seen for tr in tracks]
     starts = np.concatenate([[0], np.cumsum([len(tr.t) for tr in tracks])[:-1]])
 
@@ -170,21 +143,30 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
     if planted is not None and verifications[-1].accepted:
         log.error("the planted false loop-closure candidate was ACCEPTED: the verifier is too lax")
 
-    priors = start_priors(tracks, starts, anchor, mc)
+    wide = np.diag(np.square([mc.gate_radius_m, mc.gate_radius_m, np.radians(mc.gate_yaw_deg)]))
+    priors = []
+    for i, tr in enumerate(tracks):
+        pose, cov = tr.prior
+        if anchor == "none" and i > 0:  # placed by the closures, not by a shared origin
+            cov = wide
+        priors.append((int(starts[i]), pose, cov))
     optimised, graph = optimise(odometry, recording, priors, closures, mc)
-    if fit is not None:  # solve again with the points, the start priors wide: the points place the map
+    if fit is not None:  # solve again with the points, every start prior wide: the points place the map
         anchors = point_anchors(anchor_points, optimised)
-        wide = start_priors(tracks, starts, "none", mc, first_too=True)
-        optimised, graph = optimise(odometry, recording, wide, closures, mc, anchors=anchors,
-                                    start=fit.apply(optimised))
+        optimised, graph = optimise(odometry, recording, [(k, pose, wide) for k, pose, _ in priors], closures, mc,
+                                    anchors=anchors, start=fit.apply(optimised))
         fit.after, fit.nodes = point_residuals(anchors, optimised), [a.node for a in anchors]
     graph["closure_residuals"] = closure_residuals(optimised, closures).tolist()
     gnc = iter(graph.pop("gnc_weights"))
+
+    grid = map_grid_for(optimised, bev, resolution or mc.resolution, mc.margin_m)
+    near = [within_range(v, bev, mc.max_range_m) for v in seen]  # the map; submaps match on all of it
+    acc = accumulate(grid, bev, optimised, masks, [near[r] for r in recording])
+    prob = acc.probability(mc.min_observations)
+    lanes = lane_map_from_probability(prob, grid, mc.paint_threshold)
     graph["closure_gnc_weights"] = [next(gnc) if v.accepted and not c.planted else None
                                     for c, v in zip(candidates, verifications)]
-
-    lanes, prob, observed, grid = accumulate_map(tracks, recording, optimised, masks, cfg, resolution)
-    result = MapBuild(lanes, prob, observed, grid, tracks, recording, odometry, optimised,
+    result = MapBuild(lanes, prob, acc.obs >= mc.min_observations, grid, tracks, recording, odometry, optimised,
                       submaps, candidates, verifications, closures, graph, anchor_fit=fit)
     result.report = make_report(result, anchor)
     return result
@@ -266,7 +248,6 @@ __all__ = [
     "ANCHORS",
     "MapBuild",
     "Track",
-    "accumulate_map",
     "build_map",
     "map_grid_for",
     "track_recording",

@@ -46,7 +46,7 @@ class PointAnchor:
     target: np.ndarray       # (2,) where it must be, map frame
 
 
-def add_point_anchors(g: gtsam.NonlinearFactorGraph, init: gtsam.Values | None, anchors: list[PointAnchor],
+def add_point_anchors(g: gtsam.NonlinearFactorGraph, init: gtsam.Values | None, anchors,
                       sigma: float) -> None:
     """Each anchor as a pose ``A(i)`` held at the point in its node's frame (a tight between factor) whose
     translation has the chosen-frame prior (``PoseTranslationPrior2D``, std ``sigma``): standard factors,
@@ -83,7 +83,7 @@ def build_graph(poses: np.ndarray, recording: np.ndarray, priors: list[tuple[int
         delta = between(poses[k], poses[k + 1])
         g.add(gtsam.BetweenFactorPose2(X(int(k)), X(int(k) + 1), pose2(delta),
                                        gtsam.noiseModel.Diagonal.Sigmas(odometry_sigmas(delta, cfg))))
-    add_point_anchors(g, init, list(anchors), cfg.anchor_point_sigma_m)
+    add_point_anchors(g, init, anchors, cfg.anchor_point_sigma_m)
     sxy, syaw = cfg.closure_sigma
     noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sxy, sxy, syaw]))
     if robust and cfg.robust_kernel in ("cauchy", "huber"):
