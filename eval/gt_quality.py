@@ -10,11 +10,15 @@
 * :func:`diagnostic_summary`: a trajectory scored on the GT clock, without the inconsistent GT poses.
 * :func:`estimate_heading_vs_motion`: an estimate's heading against the direction of the GT's motion, on the
   same samples as :func:`heading_vs_motion_mae`: whether a heading error is the GT's or the estimate's.
+* :func:`image_check`: the camera's own word on each GT pose: the lane mask of the frame against the map
+  rendered at the GT pose (the particle filter's distance), with the heading swept at the GT's position.
+  Where the best heading is far from the GT's, the image says the GT heading is wrong there
+  (:func:`heading_where_image_agrees` scores an estimate on both kinds of frame).
 
-    python eval/gt_quality.py ESTIMATE.tum RECORDING [--chord 5] [--offset 0.0]
+    python eval/gt_quality.py ESTIMATE.tum RECORDING [--chord 5] [--offset 0.0] [--image CONFIG]
 
-The checks only use the GT and the VO, never a localisation result, so scoring with them cannot favour a
-back end.
+The checks only use the GT, the images, the map and the VO, never a localisation result, so scoring with
+them cannot favour a back end (the image check does depend on the camera model and the map).
 """
 from __future__ import annotations
 
@@ -123,6 +127,70 @@ def estimate_heading_vs_motion(est, gt, keep_fn=None, max_angle: float = np.radi
             "gt_mean_rad": float(np.mean(e_gt[use])), "gt_mae_rad": float(np.mean(np.abs(e_gt[use])))}
 
 
+def best_heading_offsets(pf, masks, poses: np.ndarray, valid=None, span: float = np.radians(20.0),
+                         step: float = np.radians(1.0)) -> tuple[np.ndarray, np.ndarray]:
+    """For each (BEV lane mask, pose) pair: (the particle filter ``pf``'s distance at the pose, the heading
+    offset in [-span, span] (rad, grid ``step``) that minimises the distance at the pose's position; NaN
+    where the heading makes no difference: no paint in the mask or in any view)."""
+    offs = np.round(np.arange(-span, span + step / 2, step) / step) * step
+    d0, best = np.empty(len(poses)), np.empty(len(poses))
+    for i, (mask, pose) in enumerate(zip(masks, poses)):
+        cand = np.repeat(np.asarray(pose, float)[None], len(offs), 0)
+        cand[:, 2] += offs
+        d = pf.distances(mask, cand, valid)
+        d0[i] = d[np.argmin(np.abs(offs))]
+        best[i] = offs[int(np.argmin(d))] if np.ptp(d) > 1e-6 else np.nan
+    return d0, best
+
+
+def image_check(rec, cfg, offset: float = 0.0, every: int = 1, span: float = np.radians(20.0),
+                step: float = np.radians(1.0), max_gt_gap: float = 0.2) -> dict:
+    """:func:`best_heading_offsets` of every ``every``-th frame of recording ``rec`` (its camera and map;
+    BEV, lane and PF settings of config ``cfg``) at the GT pose interpolated at camera time + ``offset``
+    (frames outside the GT or in a GT gap over ``max_gt_gap`` s are left out). Arrays per checked frame:
+    ``index``, ``t`` (camera clock), ``gt`` (N, 3), ``distance``, ``best_offset`` (rad)."""
+    from fgloc.bev import BevGrid, BevWarper
+    from fgloc.lanes import LaneDetector
+    from fgloc.pf import ParticleFilter
+
+    grid = BevGrid.from_config(cfg.bev)
+    warper = BevWarper(rec.camera, grid)
+    lanes = LaneDetector(cfg.lanes)
+    pf = ParticleFilter(cfg.pf, rec.load_map(), grid, valid=warper.valid)
+    gt = rec.groundtruth
+    yaw = np.unwrap(gt.poses[:, 2])
+    index, times, poses, masks = [], [], [], []
+    for f in rec.frames():
+        tg = f.t + offset
+        j = int(np.searchsorted(gt.t, tg))
+        if f.index % every or j == 0 or j >= len(gt.t) or gt.t[j] - gt.t[j - 1] > max_gt_gap:
+            continue
+        pose = [np.interp(tg, gt.t, gt.poses[:, 0]), np.interp(tg, gt.t, gt.poses[:, 1]), np.interp(tg, gt.t, yaw)]
+        index.append(f.index)
+        times.append(f.t)
+        poses.append(pose)
+        masks.append(lanes.mask(warper.warp(f.image), warper.valid))
+    poses = np.array(poses).reshape(-1, 3)
+    d, best = best_heading_offsets(pf, masks, poses, warper.valid, span, step)
+    return {"index": np.array(index, int), "t": np.array(times), "gt": poses, "distance": d, "best_offset": best}
+
+
+def heading_where_image_agrees(est, check: dict, keep=None, max_offset: float = np.radians(3.0)) -> dict:
+    """An estimate's heading error against the GT on the frames of :func:`image_check` where the image's
+    best heading at the GT position is within ``max_offset`` of the GT's ("agrees") and on the rest, the
+    estimate read at the frames' camera times (frames the image cannot judge, NaN offset, in neither).
+    ``keep``: optional bool per checked frame (e.g. GT y >= 0)."""
+    keep = np.ones(len(check["t"]), bool) if keep is None else np.asarray(keep, bool)
+    keep = keep & np.isfinite(check["best_offset"])
+    inside = (check["t"] >= est.t[0]) & (check["t"] <= est.t[-1])
+    e = wrap_angle(np.interp(check["t"], est.t, np.unwrap(est.poses[:, 2])) - check["gt"][:, 2])
+    agree = np.abs(check["best_offset"]) <= max_offset + 1e-9
+    out = {}
+    for name, sel in (("agree", keep & inside & agree), ("disagree", keep & inside & ~agree)):
+        out[name] = {"n": int(sel.sum()), "heading_mae_rad": float(np.mean(np.abs(e[sel]))) if sel.any() else np.nan}
+    return out
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -134,9 +202,24 @@ if __name__ == "__main__":
     ap.add_argument("recording", help="recording folder with groundtruth.tum")
     ap.add_argument("--chord", type=int, default=2, help="GT samples either side for the motion direction")
     ap.add_argument("--offset", type=float, default=0.0, help="s added to the estimate's times (camera -> GT clock)")
+    ap.add_argument("--image", metavar="CONFIG", help="also the image check with this pipeline config "
+                    "(the recording's camera and map), on the camera frames, GT read at camera time + offset")
+    ap.add_argument("--every", type=int, default=1, help="image check on every n-th frame")
     args = ap.parse_args()
-    r = estimate_heading_vs_motion(read_tum(args.estimate), read_recording(args.recording).groundtruth,
-                                   lambda p: p[:, 1] >= 0.0, chord=args.chord, offset=args.offset)
+    est, rec = read_tum(args.estimate), read_recording(args.recording)
+    r = estimate_heading_vs_motion(est, rec.groundtruth, lambda p: p[:, 1] >= 0.0, chord=args.chord,
+                                   offset=args.offset)
     print(f"{r['n']} GT samples (y >= 0, heading within 30 deg of the motion, chord {args.chord}): vs the GT motion "
           f"direction, estimate heading mean {r['estimate_mean_rad']:+.3f} rad, MAE {r['estimate_mae_rad']:.3f}; "
           f"GT heading mean {r['gt_mean_rad']:+.3f}, MAE {r['gt_mae_rad']:.3f}")
+    if args.image:
+        from fgloc.config import load_config
+        c = image_check(rec, load_config(args.image), args.offset, args.every)
+        keep = c["gt"][:, 1] >= 0.0
+        h = heading_where_image_agrees(est, c, keep)
+        keep &= np.isfinite(c["best_offset"])
+        off = np.abs(c["best_offset"][keep])
+        print(f"image check, {keep.sum()} frames with GT y >= 0 and paint: the best heading at the GT position is within "
+              f"3 deg of the GT's on {h['agree']['n']} (MAE of the offset {np.degrees(off.mean()):.1f} deg); "
+              f"estimate heading MAE there {h['agree']['heading_mae_rad']:.3f} rad, on the other "
+              f"{h['disagree']['n']} {h['disagree']['heading_mae_rad']:.3f} rad")

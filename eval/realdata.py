@@ -14,7 +14,8 @@ Steps:
 4. ``eval/suites/realdata.yaml`` (every back end on Duckietown, GT y < 0 excluded) via ``fgloc.suite``.
 5. ``docs/results/realdata/README.md`` (tables, targets of issue 11 with pass/fail) and figures
    (tools/make_realdata_figures.py); a diagnostic table scores the same Duckietown trajectories on the GT
-   clock and without the GT poses that fail the GT's own heading-vs-motion check (``eval/gt_quality.py``).
+   clock and without the GT poses that fail the GT's own heading-vs-motion check, and the image check of the GT
+   heading (``eval/gt_quality.py``).
 """
 from __future__ import annotations
 
@@ -25,6 +26,8 @@ import math
 import os
 import sys
 from pathlib import Path
+
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
@@ -135,11 +138,13 @@ def localisation_rows(results: list[dict]) -> list[list[str]]:
     return rows
 
 
-def diagnostic_rows(results: list[dict], gt, offset: float) -> list[list[str]]:
+def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None = None) -> list[list[str]]:
     """Each Duckietown trajectory scored three ways: as in the main table (GT y < 0 excluded), on the GT
     clock (``offset`` s added to the camera stamps), and on the GT clock without the GT poses that fail
-    :func:`gt_quality.gt_consistent`: lateral MAE, heading MAE (rad), longitudinal RMSE, max error (m); and
-    the heading against the GT's direction of motion (:func:`gt_quality.estimate_heading_vs_motion`)."""
+    :func:`gt_quality.gt_consistent`: lateral MAE, heading MAE (rad), longitudinal RMSE, max error (m); the
+    heading against the GT's direction of motion (:func:`gt_quality.estimate_heading_vs_motion`); and, with
+    the image ``check`` (:func:`gt_quality.image_check`), the heading MAE where the image agrees with the GT
+    heading and where it does not (:func:`gt_quality.heading_where_image_agrees`)."""
     from fgloc.formats.trajectory import read_tum
     gq = _tool("gt_quality", "eval")
     rows = []
@@ -156,6 +161,10 @@ def diagnostic_rows(results: list[dict], gt, offset: float) -> list[list[str]]:
                          f"{_f(m['ate']['translation_m']['max'])}")
         h = gq.estimate_heading_vs_motion(est, gt, lambda p: p[:, 1] >= 0.0, offset=offset)
         cells.append(f"{h['n']}: {h['estimate_mean_rad']:+.3f} / {h['estimate_mae_rad']:.3f} ({h['gt_mae_rad']:.3f})")
+        if check is not None:
+            a = gq.heading_where_image_agrees(est, check, check["gt"][:, 1] >= 0.0)
+            cells.append(f"{a['agree']['n']}: {_f(a['agree']['heading_mae_rad'])} / "
+                         f"{a['disagree']['n']}: {_f(a['disagree']['heading_mae_rad'])}")
         rows.append(cells)
     return rows
 
@@ -204,13 +213,23 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
                "watchtower segment start, where the GT heading sweeps through ~100 deg while the robot drives "
                f"straight. Elsewhere (scored frames) the GT heading and the GT motion direction differ by "
                f"{diag['gt_heading_vs_motion_rad']:.3f} rad MAE, the same order as the heading target (0.05 rad)."),
-               ("* The estimate against the same motion direction (last column; GT clock, GT samples that pass the "
-               "self-check, `estimate_heading_vs_motion`): well above the GT's own heading there, so most of the "
-               "heading error is the estimate's, not the GT's."),
+               ("* The estimate against the same motion direction (GT clock, GT samples that pass the self-check, "
+               "`estimate_heading_vs_motion`): above the GT's own heading there. The GT's heading and positions "
+               "agree with each other; the next check asks whether they agree with the camera."),
+               (f"* Image check (`image_check`, GT clock): at each frame's GT position the heading is swept "
+               "+-20 deg and the frame's lane mask scored against the map as the particle filter scores it. On "
+               f"{diag['image_agree']} of {diag['image_judged']} frames (GT y >= 0, paint in view) the best heading "
+               f"is within 3 deg of the GT's; the mean offset is {diag['image_offset_deg']:.1f} deg, the size of "
+               "the estimate's heading error. The last column scores each estimate's heading on the two kinds of "
+               "frame: where the camera agrees with the GT heading the localised estimates meet the heading target "
+               "(dead reckoning does not); their error is on the frames where the camera, at the GT's own position, prefers another heading "
+               "(e.g. the last 1.5 s, where the GT crosses the centre line while the camera shows the robot in "
+               "its lane). The check uses the calibrated camera and the map, no localisation result."),
                "", "Each cell: frames scored: lateral MAE m / heading MAE rad / longitudinal RMSE m / max error m.", "",
                ("| recording | back end | as above (camera clock, GT y < 0 excluded) | on the GT clock | "
                "GT clock, inconsistent GT also excluded | heading vs GT motion direction: GT samples: estimate mean / "
-               "MAE rad (GT heading MAE) |"), "|---|---|---|---|---|---|"]
+               "MAE rad (GT heading MAE) | heading MAE rad where the image agrees with the GT heading (frames: MAE) / "
+               "where it does not |"), "|---|---|---|---|---|---|---|"]
         md += ["| " + " | ".join(r) + " |" for r in diag["rows"]]
         md += [""]
     md += [
@@ -256,11 +275,16 @@ def main() -> None:
     gq = _tool("gt_quality", "eval")
     duck = next(d for d in drift_rows if d["recording"] == "duckietown")
     ok = gq.gt_consistent(rec.groundtruth, rec.timestamps)
+    check = gq.image_check(rec, load_config(REPO / "configs" / "duckietown.yaml"), duck["clock_offset_s"])
+    judged = (check["gt"][:, 1] >= 0.0) & np.isfinite(check["best_offset"])
+    off = np.abs(check["best_offset"][judged])
     diag = {"offset": duck["clock_offset_s"], "corr": duck["clock_corr"], "n_frames": len(ok),
+            "image_judged": int(judged.sum()), "image_agree": int((off <= np.radians(3.0) + 1e-9).sum()),
+            "image_offset_deg": float(np.degrees(off.mean())),
             "n_inconsistent": int((~ok).sum()),
             "gt_heading_vs_motion_rad": gq.heading_vs_motion_mae(rec.groundtruth, lambda p: p[:, 1] >= 0.0),
             "rows": diagnostic_rows([r for r in results if r["job"] == "duckietown"], rec.groundtruth,
-                                    duck["clock_offset_s"])}
+                                    duck["clock_offset_s"], check)}
     print(json.dumps({k: v for k, v in diag.items() if k != "rows"}, indent=1))
     print(f"wrote {write_readme(results, drift_rows, names, diag)}")
 

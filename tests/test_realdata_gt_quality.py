@@ -81,3 +81,46 @@ def test_estimate_heading_vs_motion_separates_an_estimate_bias_from_the_gt():
     assert exact["estimate_mean_rad"] == pytest.approx(exact["gt_mean_rad"], abs=0.005)
     assert r["estimate_mean_rad"] - r["gt_mean_rad"] == pytest.approx(0.05, abs=0.005)
     assert r["estimate_mae_rad"] > exact["estimate_mae_rad"] + 0.01
+
+
+def test_image_check_finds_the_true_heading_and_flags_a_wrong_gt(sim_clip):
+    """Simulated frames (true GT): the lane mask's best heading at the GT position is the GT heading; a
+    GT whose heading is 8 deg off over a stretch is flagged there, and an estimate equal to the true
+    trajectory scores ~0 where the image agrees and ~8 deg where it does not."""
+    from fgloc.config import load_config
+    gq = _gq()
+    rec = read_recording(sim_clip)
+    true = rec.groundtruth
+    cfg = load_config()
+    c = gq.image_check(rec, cfg, every=5)
+    judged = np.isfinite(c["best_offset"])  # this clip has 1.5 s without paint in view: not judged
+    assert len(c["t"]) >= 25 and judged.sum() >= 15
+    assert np.median(np.abs(c["best_offset"][judged])) <= np.radians(1.0) + 1e-9
+    wrong = true.poses.copy()
+    stretch = (true.t >= true.t[0] + 0.5) & (true.t <= true.t[0] + 2.0)
+    wrong[stretch, 2] += np.radians(8.0)
+    rec.groundtruth = Trajectory(true.t, wrong)
+    c2 = gq.image_check(rec, cfg, every=5)
+    inside = (c2["t"] > true.t[0] + 0.6) & (c2["t"] < true.t[0] + 1.9)
+    assert inside.sum() >= 6
+    assert np.all(np.abs(c2["best_offset"][inside] + np.radians(8.0)) <= np.radians(2.0))
+    h = gq.heading_where_image_agrees(true, c2)
+    assert h["disagree"]["n"] >= inside.sum() and h["agree"]["n"] + h["disagree"]["n"] == judged.sum()
+    assert h["agree"]["heading_mae_rad"] < np.radians(1.0)
+    assert h["disagree"]["heading_mae_rad"] > np.radians(5.0)
+
+
+def test_duckietown_image_check_disagrees_with_the_gt_heading_at_the_end():
+    """Measured (every 5th frame): the image's best heading at the GT position is within 3 deg of the
+    GT's on 52 of 144 frames (y >= 0); over the last 1.5 s, where the GT leaves the lane across the
+    centre line while the camera shows the robot in it, on none (the best offset 12-20 deg)."""
+    from fgloc.config import load_config
+    rec = read_recording(data_path("duckietown-autobot04"))
+    rec.camera = read_camera(REPO / "configs" / "cameras" / "duckietown-autobot04.yaml")
+    c = _gq().image_check(rec, load_config(REPO / "configs" / "duckietown.yaml"), offset=-0.09, every=5)
+    keep = c["gt"][:, 1] >= 0.0
+    keep &= np.isfinite(c["best_offset"])
+    agree = np.abs(c["best_offset"]) <= np.radians(3.0)
+    assert 0.2 <= agree[keep].mean() <= 0.6
+    end = c["t"] > rec.timestamps[0] + 27.5
+    assert end.sum() >= 5 and not agree[end].any()
