@@ -170,6 +170,7 @@ mapping:
   max_correction_m: 6.0  # accept: correction of the odometry relative pose at most, m
   max_correction_fraction: 0.05  # ... plus this fraction of the path between
   closure_sigma: [0.05, 0.01]  # closure factor std (m, rad)
+  closure_sigma_across: null  # closure std across the matched paint, m (null = closure_sigma[0] every way); closure_sigma[0] then holds along it, where a registration slides
   robust_kernel: gnc  # closure outliers: graduated non-convexity (Geman-McClure), or LM with a fixed kernel
   robust_param: 2.0  # cauchy / huber: kernel width on the whitened closure error, sigmas
   start_sigma: [0.01, 0.01, 0.005]  # start prior std where the recording gives none / anchor none (m, m, rad)

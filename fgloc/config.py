@@ -290,6 +290,9 @@ class MappingConfig(Section):
     max_correction_m: float = Field(6.0, gt=0, description="accept: correction of the odometry relative pose at most, m")
     max_correction_fraction: float = Field(0.05, ge=0, description="... plus this fraction of the path between")
     closure_sigma: tuple[float, float] = Field((0.05, 0.01), description="closure factor std (m, rad)")
+    closure_sigma_across: float | None = Field(
+        None, gt=0, description="closure std across the matched paint, m (null = closure_sigma[0] every way); "
+        "closure_sigma[0] then holds along it, where a registration slides")
     robust_kernel: Literal["gnc", "cauchy", "huber"] = Field(
         "gnc", description="closure outliers: graduated non-convexity (Geman-McClure), or LM with a fixed kernel")
     robust_param: float = Field(2.0, gt=0, description="cauchy / huber: kernel width on the whitened closure error, sigmas")

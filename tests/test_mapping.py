@@ -407,3 +407,40 @@ def test_cli_anchor_points_reach_the_build(tmp_path, monkeypatch):
     csv.write_text("1,2,3,4\n", encoding="utf-8")
     r = CliRunner().invoke(app, ["build-map", str(tmp_path), "--out", str(tmp_path / "m2"), "--anchor-points", str(csv)])
     assert r.exit_code != 0 and "at least 2 points" in r.output
+
+
+def test_paint_across_finds_the_direction_a_registration_cannot_slide():
+    from fgloc.mapping.loops import Submap, paint_across
+    x = np.linspace(-5.0, 5.0, 201)
+    lines = np.concatenate([np.column_stack([x, np.full_like(x, y)]) for y in (-1.5, 1.5)])
+    up = np.tile([0.0, 1.0], (len(lines), 1))
+    A = Submap(0, 0, 0.0, np.zeros(3), lines, up, np.ones(4) / 4)
+    B = Submap(1, 0, 9.0, np.zeros(3), lines + [0.3, 0.0], up, np.ones(4) / 4)
+    across, ratio = paint_across(A, B, np.zeros(3), 0.1)
+    assert abs(abs(across[1]) - 1.0) < 1e-6 and ratio < 1e-6  # straight: only across is measured
+    side = np.column_stack([np.full_like(x, 5.0), x])  # a crossing road: paint both ways
+    C = Submap(0, 0, 0.0, np.zeros(3), np.concatenate([lines, side]),
+               np.concatenate([up, np.tile([1.0, 0.0], (len(side), 1))]), np.ones(4) / 4)
+    assert paint_across(C, C, np.zeros(3), 0.1)[1] > 0.3
+
+
+def test_closures_weighted_across_the_paint_keep_their_exact_component():
+    """Two laps of a square; a closure every 10 m whose relative pose slides 0.3 m along the road (as
+    registrations on straight lines do) but is exact across it. Weighted across the paint (the closure's
+    `across` = a's y axis, along a's road) the two laps agree sideways; isotropic, the slides leak in."""
+    rng = np.random.default_rng(2)
+    base = load_config().mapping.model_copy(update={"closure_sigma": (0.3, 0.01)})
+    aniso = base.model_copy(update={"closure_sigma_across": 0.01})
+    true = np.concatenate([square_chain(), square_chain()[1:]])
+    odo, rec = drifted(true, 0.004, 1.02), np.zeros(len(true), int)
+    n = 4 * 25
+    prior = [(0, true[0], np.diag([1e-6, 1e-6, 1e-8]))]
+    closures = [Closure(k, k + n, between(true[k], true[k + n]) + [rng.choice([-0.3, 0.3]), 0.0, 0.0],
+                        np.array([0.0, 1.0])) for k in range(0, n + 1, 10) if k % 25]  # not at the corners
+    k = np.arange(n + 1)
+    lateral = {}
+    for name, cfg in (("isotropic", base), ("across", aniso)):
+        opt, _ = optimise(odo, rec, prior, closures, cfg)
+        lap_to_lap = between(between(true[k], true[k + n]), between(opt[k], opt[k + n]))
+        lateral[name] = np.abs(lap_to_lap[:, 1]).mean()  # lap 2's node seen from lap 1's, sideways error
+    assert lateral["across"] < 0.5 * lateral["isotropic"], lateral

@@ -138,7 +138,7 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
     if planted is not None:
         candidates.append(planted)
     verifications = [verify(submaps, c, mc) for c in candidates]
-    closures = [Closure(submaps[c.a].node, submaps[c.b].node, v.relative)
+    closures = [Closure(submaps[c.a].node, submaps[c.b].node, v.relative, v.across)
                 for c, v in zip(candidates, verifications) if v.accepted and not c.planted]
     if planted is not None and verifications[-1].accepted:
         log.error("the planted false loop-closure candidate was ACCEPTED: the verifier is too lax")
@@ -206,7 +206,8 @@ def make_report(result: MapBuild, anchor: str = "start") -> dict:
                "planted": c.planted, "accepted": v.accepted, "reason": v.reason,
                "descriptor_distance": c.descriptor_distance, "fitness": v.fitness, "rmse_m": v.rmse,
                "peak_ratio": v.peak_ratio, "correction_m": v.correction_m, "correction_deg": v.correction_deg,
-               "relative": [float(x) for x in v.relative]}
+               "relative": [float(x) for x in v.relative],
+               "across": None if v.across is None else [float(x) for x in v.across]}
         if v.accepted and not c.planted:
             r = next(res)
             row["residual_m"], row["residual_deg"], row["gnc_weight"] = r[0], float(np.degrees(r[1])), w

@@ -56,6 +56,7 @@ class Verification:
     correction_m: float      # |verified - guess| translation, m
     correction_deg: float
     reason: str              # "ok" or the first check that failed
+    across: np.ndarray | None = None  # (2,) unit vector in a's frame across the matched paint (see paint_across)
 
 
 def path_length(poses: np.ndarray) -> np.ndarray:
@@ -210,6 +211,25 @@ def icp(target: np.ndarray, normals: np.ndarray, source: np.ndarray, init: np.nd
     return pose, float(r.fitness), float(r.inlier_rmse)
 
 
+def paint_across(A: Submap, B: Submap, pose: np.ndarray, max_distance: float) -> tuple[np.ndarray, float]:
+    """(unit vector in A's frame, ratio): the direction across the paint the registration of B at ``pose``
+    matched, i.e. the dominant eigenvector of the scatter of A's normals at the ICP correspondences, and the
+    scatter's smaller over larger eigenvalue (0 = parallel lines only: the match slides along them). A
+    point-to-plane fit is exact across the paint and weak along it: the closure's noise follows this."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    T = np.eye(4)
+    T[:2, :2] = [[np.cos(pose[2]), -np.sin(pose[2])], [np.sin(pose[2]), np.cos(pose[2])]]
+    T[:2, 3] = pose[:2]
+    corr = np.asarray(reg.evaluate_registration(_cloud(B.points), _cloud(A.points), max_distance, T).correspondence_set)
+    if len(corr) < 3:
+        return np.array([0.0, 1.0]), 1.0
+    n = A.normals[corr[:, 1]]
+    w, V = np.linalg.eigh(n.T @ n)
+    return V[:, 1], float(w[0] / max(w[1], 1e-12))
+
+
 def refine(A: Submap, B: Submap, pose: np.ndarray, cfg) -> np.ndarray:
     """ICP again on the paint within ``refine_radius_m`` of the keyframes only: a submap bends with the
     odometry drift along its length, and the keyframes' relative pose is what the graph needs."""
@@ -246,8 +266,9 @@ def verify(submaps: list[Submap], cand: Candidate, cfg) -> Verification:
               (np.hypot(*between(full, pose)[:2]) <= cfg.icp_max_distance,
                f"local refinement moved {np.hypot(*between(full, pose)[:2]):.2f} m")]
     reason = next((msg for ok, msg in checks if not ok), "ok")
+    across = paint_across(A, B, pose, cfg.icp_max_distance)[0] if reason == "ok" else None
     return Verification(reason == "ok", pose, fitness, rmse, ratio, float(np.hypot(*corr[:2])),
-                        float(np.degrees(abs(corr[2]))), reason)
+                        float(np.degrees(abs(corr[2]))), reason, across)
 
 
 def planted_candidate(submaps: list[Submap], min_distance_m: float) -> Candidate | None:
@@ -278,6 +299,7 @@ __all__ = [
     "coarse_search",
     "find_candidates",
     "icp",
+    "paint_across",
     "paint_points",
     "path_length",
     "planted_candidate",

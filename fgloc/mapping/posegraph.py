@@ -10,7 +10,8 @@ one index space). Factors, all built in :func:`build_graph`:
   (:class:`PointAnchor`): the point, fixed in node k's frame, must land on its chosen-frame position, std
   ``anchor_point_sigma_m``, Gaussian (:func:`add_point_anchors`);
 - ``BetweenFactorPose2(X(a), X(b))`` - each accepted loop closure (the registered relative pose), std
-  ``closure_sigma``, robust so that one wrong closure cannot bend the map (below).
+  ``closure_sigma`` (with ``closure_sigma_across``: that std across the matched paint, :func:`closure_noise`),
+  robust so that one wrong closure cannot bend the map (below).
 
 Solver (``mapping.robust_kernel``): ``gnc`` (default) = graduated non-convexity (gtsam
 ``GncLMOptimizer``, Geman-McClure, the priors and odometry as known inliers): it starts from the
@@ -37,6 +38,7 @@ class Closure:
     a: int                   # node of the earlier keyframe
     b: int                   # node of the later keyframe
     relative: np.ndarray     # (3,) pose of X(b) in X(a)'s frame
+    across: np.ndarray | None = None  # (2,) unit vector in a's frame across the matched paint (None: isotropic)
 
 
 @dataclass
@@ -68,6 +70,22 @@ def odometry_sigmas(delta: np.ndarray, cfg) -> np.ndarray:
     return np.array([max(fxy, cfg.odometry_sigma_xy_per_m * d)] * 2 + [max(fyaw, cfg.odometry_sigma_yaw_per_m * d)])
 
 
+def closure_noise(c: Closure, cfg) -> gtsam.noiseModel.Base:
+    """The closure's noise: std ``closure_sigma`` (m, rad); with ``closure_sigma_across`` set and the
+    closure's ``across`` direction known, that std across the matched paint and ``closure_sigma[0]`` along
+    it (the registration slides along the lines, it hardly errs across them). The translation covariance
+    is expressed in b's frame, where BetweenFactorPose2 measures its error."""
+    sxy, syaw = cfg.closure_sigma
+    if cfg.closure_sigma_across is None or c.across is None:
+        return gtsam.noiseModel.Diagonal.Sigmas(np.array([sxy, sxy, syaw]))
+    ca, sa = np.cos(c.relative[2]), np.sin(c.relative[2])
+    a = np.array([[ca, sa], [-sa, ca]]) @ np.asarray(c.across, float)  # a's frame -> b's frame
+    cov = np.zeros((3, 3))
+    cov[:2, :2] = sxy ** 2 * np.eye(2) + (cfg.closure_sigma_across ** 2 - sxy ** 2) * np.outer(a, a)
+    cov[2, 2] = syaw ** 2
+    return gtsam.noiseModel.Gaussian.Covariance(cov)
+
+
 def build_graph(poses: np.ndarray, recording: np.ndarray, priors: list[tuple[int, np.ndarray, np.ndarray]],
                 closures: list[Closure], cfg, robust: bool = True, anchors: list[PointAnchor] = (),
                 init: gtsam.Values | None = None) -> gtsam.NonlinearFactorGraph:
@@ -84,13 +102,14 @@ def build_graph(poses: np.ndarray, recording: np.ndarray, priors: list[tuple[int
         g.add(gtsam.BetweenFactorPose2(X(int(k)), X(int(k) + 1), pose2(delta),
                                        gtsam.noiseModel.Diagonal.Sigmas(odometry_sigmas(delta, cfg))))
     add_point_anchors(g, init, anchors, cfg.anchor_point_sigma_m)
-    sxy, syaw = cfg.closure_sigma
-    noise = gtsam.noiseModel.Diagonal.Sigmas(np.array([sxy, sxy, syaw]))
+    kernel = None
     if robust and cfg.robust_kernel in ("cauchy", "huber"):
         mest = gtsam.noiseModel.mEstimator
         kernel = (mest.Cauchy if cfg.robust_kernel == "cauchy" else mest.Huber).Create(cfg.robust_param)
-        noise = gtsam.noiseModel.Robust.Create(kernel, noise)
     for c in closures:
+        noise = closure_noise(c, cfg)
+        if kernel is not None:
+            noise = gtsam.noiseModel.Robust.Create(kernel, noise)
         g.add(gtsam.BetweenFactorPose2(X(c.a), X(c.b), pose2(c.relative), noise))
     return g
 
