@@ -1,7 +1,7 @@
 """Map-building benchmark on simulated laps of the shipped map (issue 8's "done when" figures).
 
     OMP_NUM_THREADS=1 python eval/bench_mapping.py [--laps 3] [--fps 30] [--seed 1] [--data /tmp/fgloc-mapping]
-        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600] [--anchor-points 4]
+        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600] [--anchor-points 4] [--gt-closures]
         [--config eval/mapping_sim.yaml] [--set section.key=value ...]
     OMP_NUM_THREADS=1 python eval/bench_mapping.py --duckietown [--anchor-points 8] [--set section.key=value ...]
 
@@ -21,7 +21,9 @@ points (N graph nodes spread evenly along the first lap: their optimised positio
 position, what a team gets by marking N surveyed spots), builds again with them (fgloc.mapping.build_map
 anchor_points) and prints the fit and the same table for the anchored map; with ``--localize`` the fresh
 lap is also localised on the start-pose-anchored
-map (``<keep>-start``) for the before / after.
+map (``<keep>-start``) for the before / after. ``--gt-closures`` adds the map whose accepted closures take
+their relative poses from GT (``<keep>-gtclosures``): what perfect closures would give. Every run prints the
+accepted closures' error against GT across and along the matched paint.
 """
 from __future__ import annotations
 
@@ -50,8 +52,10 @@ from fgloc.mapping import (
     write_build,
 )
 from fgloc.mapping.accumulate import lane_map_from_probability, within_range
+from fgloc.mapping.anchor import point_anchors
 from fgloc.mapping.build import map_grid_for
 from fgloc.mapping.loops import verify
+from fgloc.mapping.posegraph import Closure, optimise
 from fgloc.metrics import align_se2, associate, interpolate_poses
 
 REPO = Path(__file__).resolve().parents[1]
@@ -133,6 +137,39 @@ def compare_icp(result, gt: Trajectory, cfg) -> None:
               f"{np.degrees(np.median(e[:, 1])):.2f} deg; planted accepted: {planted}; {ms:.0f} ms/candidate")
 
 
+def closure_error_split(result, gt: Trajectory) -> None:
+    """Accepted closures' relative-pose error vs GT, across and along the matched paint (``across``)."""
+    g, _ = interpolate_poses(gt.t, gt.poses, result.tracks[0].t)
+    rows = []
+    for c, v in zip(result.candidates, result.verifications):
+        if v.accepted and not c.planted and v.across is not None:
+            e = v.relative[:2] - between(g[result.submaps[c.a].node], g[result.submaps[c.b].node])[:2]  # a's frame
+            rows.append((abs(e @ v.across), abs(e @ [-v.across[1], v.across[0]])))
+    if rows:
+        r = np.array(rows)
+        print(f"accepted closures vs GT, across the matched paint: median {100 * np.median(r[:, 0]):.1f} cm, p95 "
+              f"{100 * np.percentile(r[:, 0], 95):.1f} cm; along it: median {100 * np.median(r[:, 1]):.1f} cm, p95 "
+              f"{100 * np.percentile(r[:, 1], 95):.1f} cm")
+
+
+def gt_closure_poses(result, gt: Trajectory, cfg, laps: float, n_points: int) -> np.ndarray:
+    """The graph solved with every accepted closure's relative pose replaced by the GT's, weighted as exact
+    ones deserve (std 5 cm, 0.01 rad), and, with ``n_points``, the same simulated anchor points: what perfect
+    closures would give."""
+    cfg = cfg.model_copy(update={"mapping": cfg.mapping.model_copy(update={"closure_sigma": (0.05, 0.01)})})
+    tr = result.tracks[0]
+    g, _ = interpolate_poses(gt.t, gt.poses, tr.t)
+    closures = [Closure(c.a, c.b, between(g[c.a], g[c.b])) for c in result.closures]
+    priors = [(0, *tr.prior)]
+    poses, _ = optimise(result.odometry, result.recording, priors, closures, cfg.mapping)
+    if n_points:
+        pts = simulated_anchor_points(dataclasses.replace(result, optimised=poses), gt, laps, n_points)
+        wide = np.diag(np.square([cfg.mapping.gate_radius_m] * 2 + [np.radians(cfg.mapping.gate_yaw_deg)]))
+        poses, _ = optimise(result.odometry, result.recording, [(0, tr.prior[0], wide)], closures, cfg.mapping,
+                            anchors=point_anchors(pts, poses), start=poses)
+    return poses
+
+
 def simulated_anchor_points(result, gt: Trajectory, laps: float, n: int) -> np.ndarray:
     """(n, 4) ``x_built, y_built, x_map, y_map``: n nodes of the first recording spread evenly along its
     first lap, their optimised position paired with their GT position."""
@@ -172,6 +209,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="write the built map folder here")
     ap.add_argument("--compare-icp", action="store_true")
     ap.add_argument("--localize", type=int, default=0, help="frames of a fresh lap to localise on both maps")
+    ap.add_argument("--gt-closures", action="store_true", help="with --keep: also the map whose accepted closures "
+                    "take their relative poses from GT (and the same anchor points): what perfect closures give")
     ap.add_argument("--anchor-points", type=int, default=0, help="anchor the build by N simulated hand-marked "
                     "points (nodes spread along the first lap, optimised vs GT position)")
     ap.add_argument("--cache", type=Path, default=None, help="pickle of the VO + masks pass: reused when present "
@@ -218,6 +257,7 @@ def main() -> None:
         w = np.array([c["gnc_weight"] for c in acc_rows])
         print(f"accepted closure residuals after optimisation: median {100 * np.median(res):.1f} cm, max "
               f"{100 * res.max():.1f} cm; GNC weight < 0.5 for {int((w < 0.5).sum())} of them")
+    closure_error_split(result, rec.groundtruth)
     e = r["trajectory_error"][0]
     for k in ("before", "after"):
         t = e[k]["translation_m"]
@@ -251,6 +291,12 @@ def main() -> None:
                                                      cfg, [str(rec.root)])
         maps["point-anchored map" if r["anchor_points"] else "built map"] = write_build(result, args.keep, cfg,
                                                                                           [str(rec.root)])
+        if args.gt_closures:
+            poses = gt_closure_poses(result, rec.groundtruth, cfg, args.laps, args.anchor_points)
+            m = map_on(poses, [track], cfg)
+            chamfer_line("built map, closures from GT", *m, truth)
+            maps["map, GT closures"] = write_map(m[0], args.keep.with_name(args.keep.name + "-gtclosures"),
+                                                 comment="the build with its closures' relative poses from GT")
         if args.localize:  # the floor: the same masks on the GT poses (no pose or placement error)
             maps["map on GT poses"] = write_map(on_gt[0], args.keep.with_name(args.keep.name + "-gt"),
                                                 comment="lane masks of the build accumulated on the GT poses")
