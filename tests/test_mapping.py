@@ -444,3 +444,15 @@ def test_closures_weighted_across_the_paint_keep_their_exact_component():
         lap_to_lap = between(between(true[k], true[k + n]), between(opt[k], opt[k + n]))
         lateral[name] = np.abs(lap_to_lap[:, 1]).mean()  # lap 2's node seen from lap 1's, sideways error
     assert lateral["across"] < 0.5 * lateral["isotropic"], lateral
+
+
+def test_closure_noise_turns_the_across_direction_into_b_frame():
+    """BetweenFactorPose2 measures its error in b's frame: a closure turned 90 deg with the paint across a's
+    y axis has that direction along b's x axis."""
+    from fgloc.mapping.posegraph import closure_noise
+    cfg = load_config().mapping.model_copy(update={"closure_sigma": (0.3, 0.01), "closure_sigma_across": 0.02})
+    c = Closure(0, 1, np.array([1.0, 2.0, np.pi / 2]), np.array([0.0, 1.0]))
+    cov = np.linalg.inv(closure_noise(c, cfg).information())
+    assert np.allclose(np.diag(cov), [0.02 ** 2, 0.3 ** 2, 0.01 ** 2], atol=1e-9)
+    iso = np.linalg.inv(closure_noise(Closure(0, 1, c.relative), cfg).information())
+    assert np.allclose(np.diag(iso), [0.3 ** 2, 0.3 ** 2, 0.01 ** 2])

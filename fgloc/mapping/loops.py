@@ -215,7 +215,7 @@ def paint_across(A: Submap, B: Submap, pose: np.ndarray, max_distance: float) ->
     """(unit vector in A's frame, ratio): the direction across the paint the registration of B at ``pose``
     matched, i.e. the dominant eigenvector of the scatter of A's normals at the ICP correspondences, and the
     scatter's smaller over larger eigenvalue (0 = parallel lines only: the match slides along them). A
-    point-to-plane fit is exact across the paint and weak along it: the closure's noise follows this."""
+    point-to-plane fit is well determined across the paint and weak along it: the closure noise can follow."""
     import open3d as o3d
 
     reg = o3d.pipelines.registration
