@@ -52,8 +52,7 @@ from fgloc.mapping import (
     write_build,
 )
 from fgloc.mapping.accumulate import lane_map_from_probability, within_range
-from fgloc.mapping.anchor import point_anchors
-from fgloc.mapping.build import map_grid_for
+from fgloc.mapping.build import map_grid_for, solve_with_points
 from fgloc.mapping.loops import verify
 from fgloc.mapping.posegraph import Closure, optimise
 from fgloc.metrics import align_se2, associate, interpolate_poses
@@ -162,11 +161,9 @@ def gt_closure_poses(result, gt: Trajectory, cfg, laps: float, n_points: int) ->
     closures = [Closure(c.a, c.b, between(g[c.a], g[c.b])) for c in result.closures]
     priors = [(0, *tr.prior)]
     poses, _ = optimise(result.odometry, result.recording, priors, closures, cfg.mapping)
-    if n_points:
+    if n_points:  # as build_map does with points
         pts = simulated_anchor_points(dataclasses.replace(result, optimised=poses), gt, laps, n_points)
-        wide = np.diag(np.square([cfg.mapping.gate_radius_m] * 2 + [np.radians(cfg.mapping.gate_yaw_deg)]))
-        poses, _ = optimise(result.odometry, result.recording, [(0, tr.prior[0], wide)], closures, cfg.mapping,
-                            anchors=point_anchors(pts, poses), start=poses)
+        poses = solve_with_points(result.odometry, result.recording, priors, closures, cfg.mapping, pts, poses)[0]
     return poses
 
 

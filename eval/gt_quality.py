@@ -151,28 +151,29 @@ def image_check(rec, cfg, offset: float = 0.0, every: int = 1, span: float = np.
     ``index``, ``t`` (camera clock), ``gt`` (N, 3), ``distance``, ``best_offset`` (rad)."""
     from fgloc.bev import BevGrid, BevWarper
     from fgloc.lanes import LaneDetector
+    from fgloc.metrics import interpolate_poses
     from fgloc.pf import ParticleFilter
 
     grid = BevGrid.from_config(cfg.bev)
     warper = BevWarper(rec.camera, grid)
     lanes = LaneDetector(cfg.lanes)
     pf = ParticleFilter(cfg.pf, rec.load_map(), grid, valid=warper.valid)
-    gt = rec.groundtruth
-    yaw = np.unwrap(gt.poses[:, 2])
-    index, times, poses, masks = [], [], [], []
-    for f in rec.frames():
-        tg = f.t + offset
-        j = int(np.searchsorted(gt.t, tg))
-        if f.index % every or j == 0 or j >= len(gt.t) or gt.t[j] - gt.t[j - 1] > max_gt_gap:
-            continue
-        pose = [np.interp(tg, gt.t, gt.poses[:, 0]), np.interp(tg, gt.t, gt.poses[:, 1]), np.interp(tg, gt.t, yaw)]
-        index.append(f.index)
-        times.append(f.t)
-        poses.append(pose)
-        masks.append(lanes.mask(warper.warp(f.image), warper.valid))
-    poses = np.array(poses).reshape(-1, 3)
-    d, best = best_heading_offsets(pf, masks, poses, warper.valid, span, step)
-    return {"index": np.array(index, int), "t": np.array(times), "gt": poses, "distance": d, "best_offset": best}
+    gt_at, ok = interpolate_poses(rec.groundtruth.t, rec.groundtruth.poses, rec.timestamps + offset, max_gt_gap)
+    ok[np.arange(len(ok)) % every > 0] = False
+    frames = [f for f in rec.frames() if ok[f.index]]
+    index = np.array([f.index for f in frames], int)  # readable frames only
+    masks = [lanes.mask(warper.warp(f.image), warper.valid) for f in frames]
+    d, best = best_heading_offsets(pf, masks, gt_at[index], warper.valid, span, step)
+    return {"index": index, "t": rec.timestamps[index], "gt": gt_at[index], "distance": d, "best_offset": best}
+
+
+def image_agreement(check: dict, keep=None, max_offset: float = np.radians(3.0)) -> dict:
+    """Of the frames of :func:`image_check` the image can judge (and ``keep`` marks): how many, on how many
+    the image's best heading is within ``max_offset`` of the GT's, and the mean |offset| (deg)."""
+    judged = np.isfinite(check["best_offset"]) & (True if keep is None else np.asarray(keep, bool))
+    off = np.abs(check["best_offset"][judged])
+    return {"judged": int(judged.sum()), "agree": int((off <= max_offset + 1e-9).sum()),
+            "offset_mae_deg": float(np.degrees(off.mean())) if len(off) else float("nan")}
 
 
 def heading_where_image_agrees(est, check: dict, keep=None, max_offset: float = np.radians(3.0)) -> dict:
@@ -216,10 +217,8 @@ if __name__ == "__main__":
         from fgloc.config import load_config
         c = image_check(rec, load_config(args.image), args.offset, args.every)
         keep = c["gt"][:, 1] >= 0.0
-        h = heading_where_image_agrees(est, c, keep)
-        keep &= np.isfinite(c["best_offset"])
-        off = np.abs(c["best_offset"][keep])
-        print(f"image check, {keep.sum()} frames with GT y >= 0 and paint: the best heading at the GT position is within "
-              f"3 deg of the GT's on {h['agree']['n']} (MAE of the offset {np.degrees(off.mean()):.1f} deg); "
+        h, a = heading_where_image_agrees(est, c, keep), image_agreement(c, keep)
+        print(f"image check, {a['judged']} frames with GT y >= 0 and paint: the best heading at the GT position is "
+              f"within 3 deg of the GT's on {a['agree']} (MAE of the offset {a['offset_mae_deg']:.1f} deg); "
               f"estimate heading MAE there {h['agree']['heading_mae_rad']:.3f} rad, on the other "
               f"{h['disagree']['n']} {h['disagree']['heading_mae_rad']:.3f} rad")

@@ -27,8 +27,6 @@ import os
 import sys
 from pathlib import Path
 
-import numpy as np
-
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -276,11 +274,10 @@ def main() -> None:
     duck = next(d for d in drift_rows if d["recording"] == "duckietown")
     ok = gq.gt_consistent(rec.groundtruth, rec.timestamps)
     check = gq.image_check(rec, load_config(REPO / "configs" / "duckietown.yaml"), duck["clock_offset_s"])
-    judged = (check["gt"][:, 1] >= 0.0) & np.isfinite(check["best_offset"])
-    off = np.abs(check["best_offset"][judged])
+    agreement = gq.image_agreement(check, check["gt"][:, 1] >= 0.0)
     diag = {"offset": duck["clock_offset_s"], "corr": duck["clock_corr"], "n_frames": len(ok),
-            "image_judged": int(judged.sum()), "image_agree": int((off <= np.radians(3.0) + 1e-9).sum()),
-            "image_offset_deg": float(np.degrees(off.mean())),
+            "image_judged": agreement["judged"], "image_agree": agreement["agree"],
+            "image_offset_deg": agreement["offset_mae_deg"],
             "n_inconsistent": int((~ok).sum()),
             "gt_heading_vs_motion_rad": gq.heading_vs_motion_mae(rec.groundtruth, lambda p: p[:, 1] >= 0.0),
             "rows": diagnostic_rows([r for r in results if r["job"] == "duckietown"], rec.groundtruth,

@@ -143,19 +143,16 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
     if planted is not None and verifications[-1].accepted:
         log.error("the planted false loop-closure candidate was ACCEPTED: the verifier is too lax")
 
-    wide = np.diag(np.square([mc.gate_radius_m, mc.gate_radius_m, np.radians(mc.gate_yaw_deg)]))
     priors = []
     for i, tr in enumerate(tracks):
         pose, cov = tr.prior
         if anchor == "none" and i > 0:  # placed by the closures, not by a shared origin
-            cov = wide
+            cov = wide_prior(mc)
         priors.append((int(starts[i]), pose, cov))
     optimised, graph = optimise(odometry, recording, priors, closures, mc)
-    if fit is not None:  # solve again with the points, every start prior wide: the points place the map
-        anchors = point_anchors(anchor_points, optimised)
-        optimised, graph = optimise(odometry, recording, [(k, pose, wide) for k, pose, _ in priors], closures, mc,
-                                    anchors=anchors, start=fit.apply(optimised))
-        fit.after, fit.nodes = point_residuals(anchors, optimised), [a.node for a in anchors]
+    if fit is not None:
+        optimised, graph, fit = solve_with_points(odometry, recording, priors, closures, mc, anchor_points, optimised,
+                                                  fit)
     graph["closure_residuals"] = closure_residuals(optimised, closures).tolist()
     gnc = iter(graph.pop("gnc_weights"))
 
@@ -170,6 +167,26 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
                       submaps, candidates, verifications, closures, graph, anchor_fit=fit)
     result.report = make_report(result, anchor)
     return result
+
+
+def wide_prior(mc) -> np.ndarray:
+    """A start prior covariance that places nothing: the candidate gate (``mc``: MappingConfig)."""
+    return np.diag(np.square([mc.gate_radius_m, mc.gate_radius_m, np.radians(mc.gate_yaw_deg)]))
+
+
+def solve_with_points(odometry: np.ndarray, recording: np.ndarray, priors, closures: list[Closure], mc,
+                      points: np.ndarray, optimised: np.ndarray, fit: AnchorFit | None = None
+                      ) -> tuple[np.ndarray, dict, AnchorFit]:
+    """The graph solved again with the anchor ``points`` ((N, 4), built frame = ``optimised``) as factors,
+    every start prior wide (the points place the map), from ``optimised`` moved by their rigid fit
+    (``fit``: :func:`fit_anchor` of the points, computed when not given). Returns (poses, graph stats, the
+    fit with the points' residuals after the solve and their nodes)."""
+    fit = fit if fit is not None else fit_anchor(points)
+    anchors = point_anchors(points, optimised)
+    poses, graph = optimise(odometry, recording, [(k, pose, wide_prior(mc)) for k, pose, _ in priors], closures,
+                            mc, anchors=anchors, start=fit.apply(optimised))
+    fit.after, fit.nodes = point_residuals(anchors, poses), [a.node for a in anchors]
+    return poses, graph, fit
 
 
 def trajectory_errors(result: MapBuild, anchor: str) -> list[dict]:
@@ -251,6 +268,7 @@ __all__ = [
     "Track",
     "build_map",
     "map_grid_for",
+    "solve_with_points",
     "track_recording",
     "trajectory_errors",
     "write_build",

@@ -19,7 +19,7 @@ import cv2
 import numpy as np
 
 from ..bev import BevGrid
-from ..geometry import between, transform_points, wrap_angle
+from ..geometry import between, to_matrix, transform_points, wrap_angle
 from .accumulate import LaneAccumulator, MapGrid
 
 COARSE_BLUR_PX = 1.0       # Gaussian blur of the coarse target raster, px
@@ -190,6 +190,14 @@ def _cloud(points: np.ndarray, normals: np.ndarray | None = None):
     return c
 
 
+def _matrix4(pose: np.ndarray) -> np.ndarray:
+    """The 4x4 transform open3d takes for a planar pose (x, y, yaw)."""
+    T = np.eye(4)
+    m = to_matrix(pose)
+    T[:2, :2], T[:2, 3] = m[:2, :2], m[:2, 2]
+    return T
+
+
 def icp(target: np.ndarray, normals: np.ndarray, source: np.ndarray, init: np.ndarray, method: str,
         distances: tuple[float, ...]):
     """open3d ICP of ``source`` points onto ``target`` points (with their ``normals``; all (N, 2) m) from
@@ -201,9 +209,7 @@ def icp(target: np.ndarray, normals: np.ndarray, source: np.ndarray, init: np.nd
     est = (reg.TransformationEstimationPointToPlane() if method == "point-to-plane"
            else reg.TransformationEstimationPointToPoint())
     tgt, src = _cloud(target, normals), _cloud(source)
-    T = np.eye(4)
-    T[:2, :2] = [[np.cos(init[2]), -np.sin(init[2])], [np.sin(init[2]), np.cos(init[2])]]
-    T[:2, 3] = init[:2]
+    T = _matrix4(init)
     for d in distances:
         r = reg.registration_icp(src, tgt, d, T, est, reg.ICPConvergenceCriteria(max_iteration=30))
         T = r.transformation
@@ -219,10 +225,8 @@ def paint_across(A: Submap, B: Submap, pose: np.ndarray, max_distance: float) ->
     import open3d as o3d
 
     reg = o3d.pipelines.registration
-    T = np.eye(4)
-    T[:2, :2] = [[np.cos(pose[2]), -np.sin(pose[2])], [np.sin(pose[2]), np.cos(pose[2])]]
-    T[:2, 3] = pose[:2]
-    corr = np.asarray(reg.evaluate_registration(_cloud(B.points), _cloud(A.points), max_distance, T).correspondence_set)
+    corr = np.asarray(reg.evaluate_registration(_cloud(B.points), _cloud(A.points), max_distance,
+                                                _matrix4(pose)).correspondence_set)
     if len(corr) < 3:
         return np.array([0.0, 1.0]), 1.0
     n = A.normals[corr[:, 1]]
