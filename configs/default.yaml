@@ -149,6 +149,7 @@ mapping:
   odometry_sigma_yaw_per_m: 0.004  # pose-graph odometry yaw std per metre, rad/m
   odometry_sigma_floor: [0.005, 0.002]  # pose-graph odometry std floor per node step (m, rad)
   keyframe_spacing_m: 4.0  # a keyframe submap every this many metres travelled
+  end_keyframes: false  # also a keyframe at each recording's first and last node, its submap one-sided (a run that nearly closes its loop meets its start only there)
   submap_length_m: 24.0  # path length whose masks make one submap, m
   submap_resolution: 0.05  # submap raster for matching, m/px
   descriptor_bins: 24  # rings of the rotation-invariant submap descriptor
@@ -167,6 +168,10 @@ mapping:
   min_fitness: 0.6  # accept: fraction of points with a correspondence
   max_rmse: 0.06  # accept: inlier RMSE, m
   min_peak_ratio: 1.15  # accept: best coarse score over the best far-off one (a unique match, not a slide along a straight)
+  slide_closures: false  # accept a match that is ambiguous only along parallel paint (a straight: the lines pin it across and in heading, not along) as a closure that holds across the paint and in heading only
+  slide_max_ratio: 0.05  # slide closures: the matched paint counts as parallel lines when its normals' scatter has eigenvalue ratio below this
+  continuation_radius_m: 0.0  # end keyframes whose submaps only meet end to end (a run that stops short of its start: no shared paint to register) are closed as a slide closure where, within this radius of the earlier keyframe, the later one's paint lines continue the earlier one's (0 = off)
+  slide_along_sigma_m: 10.0  # slide closures: std along the paint, m (loose: no information there)
   max_correction_m: 6.0  # accept: correction of the odometry relative pose at most, m
   max_correction_fraction: 0.05  # ... plus this fraction of the path between
   closure_sigma: [0.05, 0.01]  # closure factor std (m, rad)

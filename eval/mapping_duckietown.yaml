@@ -21,6 +21,9 @@ mapping:
   odometry_sigma_yaw_per_m: 0.05
   odometry_sigma_floor: [0.0005, 0.002]
   keyframe_spacing_m: 0.25
+  end_keyframes: true              # the run stops 0.4-0.5 m short of its start: its two ends meet only end to end,
+  continuation_radius_m: 0.4       # closed where the end's lines continue the start's (0.25-0.5 m: trajectory
+                                   # error median 29.7 -> 20.6-22.9 cm; no ICP closure: the ends share ~9 cm of paint)
   submap_length_m: 1.6
   submap_resolution: 0.005
   min_separation_m: 4.0

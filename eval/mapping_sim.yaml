@@ -12,6 +12,14 @@ mapping:
   odometry_sigma_yaw_per_m: 0.0005
   odometry_sigma_floor: [0.005, 0.0002]
   closure_sigma: [0.3, 0.05]
+# Straights: a match ambiguous only along parallel lines still pins the laps across the road and in heading
+# (a slide closure, 12 per seed); the recording's ends (3 laps: the end is the start) get one-sided submaps,
+# closed by line continuation where ICP finds too little shared paint (fitness 0.44-0.49). Against neither
+# (seed 1 / 3): node error max 16.2 -> 12.8 / 11.0 -> 10.9 cm, start-anchored paint p95 8.2 -> 8.0 / 10.0 -> 6.3 cm,
+# fresh lap after the first 6 s on the start-anchored map 5.5 -> 3.7 / 7.8 -> 6.1 cm (README table).
+  slide_closures: true
+  end_keyframes: true
+  continuation_radius_m: 4.0
 # The simulated laps have shadows: divide them out of the lane masks as configs/sim-kart.yaml does (without
 # it the seed-3 laps lose a stretch of paint and the first lap crossing gets no closure).
 lanes:

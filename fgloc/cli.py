@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import logging
+import math
 import sys
 from pathlib import Path
 from typing import List, Optional
@@ -19,6 +20,11 @@ ConfigOpt = typer.Option(None, "--config", "-c", help="pipeline config YAML (def
 SetOpt = typer.Option(None, "--set", help="override a config value: section.key=value (repeatable)")
 OutOpt = typer.Option(None, "--out", "-o", help="results folder (default: results/<timestamp>-<name>)")
 OverwriteOpt = typer.Option(False, "--overwrite", help="allow writing into an existing non-empty folder")
+
+
+def _num(x, digits: int) -> str:
+    """A report number for a table: '-' where it was not measured (None, NaN) or is infinite."""
+    return "-" if x is None or not math.isfinite(x) else f"{x:.{digits}f}"
 
 
 def _fail(msg: str, code: int = 1) -> None:
@@ -243,9 +249,10 @@ def build_map(recordings: List[Path] = typer.Argument(..., help="recording folde
     for c in r["closures"]:
         table.add_row(f"{c['a_recording']}@{c['a_s_m']:.1f}", f"{c['b_recording']}@{c['b_s_m']:.1f}",
                       f"{c['b_s_m'] - c['a_s_m']:.1f}" if c["a_recording"] == c["b_recording"] else "-",
-                      f"{c['fitness']:.2f}", f"{c['rmse_m']:.3f}", f"{c['peak_ratio']:.2f}", f"{c['correction_m']:.2f}",
-                      f"{c['residual_m']:.3f}" if "residual_m" in c else "-",
-                      ("PLANTED " if c["planted"] else "") + ("accepted" if c["accepted"] else c["reason"]))
+                      _num(c["fitness"], 2), _num(c["rmse_m"], 3), f"{c['peak_ratio']:.2f}", f"{c['correction_m']:.2f}",
+                      _num(c.get("residual_m"), 3),
+                      ("PLANTED " if c["planted"] else "")
+                      + (("accepted, across only" if c["slides"] else "accepted") if c["accepted"] else c["reason"]))
     console.print(table)
     for e in r["trajectory_error"]:
         if "translation_m" in e.get("before", {}) and "translation_m" in e.get("after", {}):

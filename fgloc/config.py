@@ -266,6 +266,8 @@ class MappingConfig(Section):
     odometry_sigma_floor: tuple[float, float] = Field(
         (0.005, 0.002), description="pose-graph odometry std floor per node step (m, rad)")
     keyframe_spacing_m: float = Field(4.0, gt=0, description="a keyframe submap every this many metres travelled")
+    end_keyframes: bool = Field(False, description="also a keyframe at each recording's first and last node, its "
+                                "submap one-sided (a run that nearly closes its loop meets its start only there)")
     submap_length_m: float = Field(24.0, gt=0, description="path length whose masks make one submap, m")
     submap_resolution: float = Field(0.05, gt=0, description="submap raster for matching, m/px")
     descriptor_bins: int = Field(24, ge=4, description="rings of the rotation-invariant submap descriptor")
@@ -287,6 +289,17 @@ class MappingConfig(Section):
     max_rmse: float = Field(0.06, gt=0, description="accept: inlier RMSE, m")
     min_peak_ratio: float = Field(1.15, ge=1, description="accept: best coarse score over the best far-off one "
                                   "(a unique match, not a slide along a straight)")
+    slide_closures: bool = Field(False, description="accept a match that is ambiguous only along parallel paint "
+                                 "(a straight: the lines pin it across and in heading, not along) as a closure that "
+                                 "holds across the paint and in heading only")
+    slide_max_ratio: float = Field(0.05, ge=0, le=1, description="slide closures: the matched paint counts as "
+                                   "parallel lines when its normals' scatter has eigenvalue ratio below this")
+    continuation_radius_m: float = Field(0.0, ge=0, description="end keyframes whose submaps only meet end to end "
+                                         "(a run that stops short of its start: no shared paint to register) are "
+                                         "closed as a slide closure where, within this radius of the earlier "
+                                         "keyframe, the later one's paint lines continue the earlier one's (0 = off)")
+    slide_along_sigma_m: float = Field(10.0, gt=0, description="slide closures: std along the paint, m (loose: no "
+                                       "information there)")
     max_correction_m: float = Field(6.0, gt=0, description="accept: correction of the odometry relative pose at most, m")
     max_correction_fraction: float = Field(0.05, ge=0, description="... plus this fraction of the path between")
     closure_sigma: tuple[float, float] = Field((0.05, 0.01), description="closure factor std (m, rad)")

@@ -3,6 +3,8 @@ the whole build on a small synthetic loop (masks rendered from a drawn map at tr
 injected drift). No camera rendering: the whole file runs in well under a minute."""
 from __future__ import annotations
 
+import dataclasses
+
 import cv2
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ from fgloc.cli import app
 from fgloc.config import load_config
 from fgloc.formats.maps import LaneMap, read_map
 from fgloc.formats.trajectory import Trajectory, read_tum
-from fgloc.geometry import between, compose, to_matrix
+from fgloc.geometry import between, compose, inverse, to_matrix, transform_points
 from fgloc.mapping import (
     MapGrid,
     PackedMasks,
@@ -456,3 +458,98 @@ def test_closure_noise_turns_the_across_direction_into_b_frame():
     assert np.allclose(np.diag(cov), [0.02 ** 2, 0.3 ** 2, 0.01 ** 2], atol=1e-9)
     iso = np.linalg.inv(closure_noise(Closure(0, 1, c.relative), cfg).information())
     assert np.allclose(np.diag(iso), [0.3 ** 2, 0.3 ** 2, 0.01 ** 2])
+
+
+def straight_submaps(shift: float, lateral: float = 0.0):
+    """Two submaps of the same straight road (lines at y = +-1.5 m, plain, x in -5..5 m), the second's
+    keyframe ``shift`` m ahead and ``lateral`` m left of the first's: a registration can only slide."""
+    from fgloc.mapping.loops import Submap
+    x = np.arange(-5.0, 5.0, 0.05)
+    lines = np.concatenate([np.column_stack([x, np.full_like(x, y)]) for y in (-1.5, 1.5)])
+    up = np.tile([0.0, 1.0], (len(lines), 1))
+    A = Submap(0, 0, 0.0, np.zeros(3), lines, up, np.ones(4) / 4)
+    B = Submap(1, 0, 50.0, np.array([shift, lateral, 0.0]), lines - [shift, lateral], up, np.ones(4) / 4)
+    return A, B
+
+
+def test_slide_closure_holds_across_a_straight_and_in_heading_only():
+    """On a plain straight the match is ambiguous along the road: rejected as a closure; with
+    mapping.slide_closures accepted as a slide closure whose across component and heading are right."""
+    A, B = straight_submaps(2.0, 0.2)
+    base = load_config(None, ["mapping.search_yaw_deg=3", "mapping.icp_max_distance=0.1",
+                              "mapping.peak_exclusion_m=0.5"]).mapping
+    guess = np.array([2.6, 0.05, np.radians(1.0)])  # the odometry: 0.6 m along, 0.15 m across, 1 deg off
+    cand = Candidate(0, 1, guess, 0.0, 50.0)
+    v = verify([A, B], cand, base)
+    assert not v.accepted and "ambiguous" in v.reason, v.reason
+    v = verify([A, B], cand, base.model_copy(update={"slide_closures": True}))
+    assert v.accepted and v.slides, v.reason
+    assert abs(abs(v.across[1]) - 1.0) < 1e-3
+    assert abs(v.relative[1] - 0.2) < 0.02 and abs(v.relative[2]) < np.radians(0.3)
+    # a wrong lane (the match 3 m across: one line on the other) is no slide: the across rival is checked
+    from fgloc.mapping.loops import coarse_search
+    _, score, rival = coarse_search(A.points, B.points, guess, 2.0, base, across=np.array([0.0, 1.0]))
+    _, _, rival_any = coarse_search(A.points, B.points, guess, 2.0, base)
+    assert score / rival > base.min_peak_ratio > score / rival_any
+
+
+def test_slide_closure_noise_and_residual_ignore_the_along_direction():
+    from fgloc.mapping.posegraph import closure_noise, closure_residuals
+    cfg = load_config().mapping.model_copy(update={"closure_sigma": (0.05, 0.01)})
+    c = Closure(0, 1, np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0]), slides=True)
+    cov = np.linalg.inv(closure_noise(c, cfg).information())
+    assert np.allclose(np.diag(cov), [cfg.slide_along_sigma_m ** 2, 0.05 ** 2, 0.01 ** 2])
+    poses = np.array([[0.0, 0.0, 0.0], [1.7, 0.03, 0.02]])  # 0.7 m along (free), 3 cm across, 0.02 rad
+    r = closure_residuals(poses, [c])[0]
+    assert r[0] == pytest.approx(0.03) and r[1] == pytest.approx(0.02)
+    assert closure_residuals(poses, [Closure(0, 1, c.relative)])[0, 0] == pytest.approx(np.hypot(0.7, 0.03))
+
+
+def test_end_keyframes_pair_a_run_that_ends_where_it_started():
+    """A run one lap long: with mapping.end_keyframes its first and last node get (one-sided) submaps, and
+    the two are proposed although their ring descriptors differ."""
+    from fgloc.mapping.loops import build_submaps, find_candidates
+    track, true, _ = synthetic_track(1.0)
+    rec = np.zeros(len(true), int)
+    for on in (False, True):
+        cfg = small_cfg(f"mapping.end_keyframes={str(on).lower()}").mapping
+        subs = build_submaps(track.odometry, rec, track.masks, [track.seen], BEV, cfg)
+        ends = [m.node for m in subs if m.end]
+        pairs = {(subs[c.a].node, subs[c.b].node) for c in find_candidates(subs, cfg)}
+        if on:
+            assert ends == [0, len(true) - 1] and (0, len(true) - 1) in pairs, pairs
+        else:
+            assert ends == [] and subs[0].node > 0
+
+
+def test_continuation_closes_two_run_ends_that_only_meet():
+    """A run that stops 0.4 m short of its start: the start's submap has paint ahead of it, the end's
+    behind it (no overlap, ICP fails). With mapping.continuation_radius_m the end's lines, placed by an
+    odometry guess 8 deg and 15 cm off, are turned and shifted onto the start's: a slide closure with the
+    right heading and across offset."""
+    from fgloc.mapping.loops import Submap
+    def lines(x0, x1):
+        x = np.arange(x0, x1, 0.05)
+        dashes = x[(np.floor(x / 1.0) % 2) == 0]
+        pts = np.concatenate([np.column_stack([x, np.full_like(x, -1.5)]), np.column_stack([dashes, np.zeros_like(dashes)])])
+        return pts, np.tile([0.0, 1.0], (len(pts), 1))
+    pa, na = lines(0.5, 12.0)                          # the start: paint from 0.5 m ahead on
+    true = np.array([-0.4, 0.03, 0.0])                 # the end in the start's frame
+    pw, nw = lines(-12.0, 0.2)                         # the end's paint, start frame: up to 0.2 m ahead of the start
+    pb = transform_points(inverse(true), pw)           # in the end's own frame
+    A = Submap(0, 0, 0.0, np.zeros(3), pa, na, np.ones(4) / 4, end=True)
+    B = Submap(1, 0, 80.0, true, pb, nw, np.ones(4) / 4, end=True)
+    guess = true + [0.1, -0.15, np.radians(8.0)]
+    cfg = load_config(None, ["mapping.search_yaw_deg=15", "mapping.peak_exclusion_m=0.5",
+                             "mapping.icp_max_distance=0.1"]).mapping
+    cand = Candidate(0, 1, guess, 0.0, 80.0)
+    v = verify([A, B], cand, cfg)
+    assert not v.accepted
+    v = verify([A, B], cand, cfg.model_copy(update={"continuation_radius_m": 3.0}))
+    assert v.accepted and v.slides, v.reason
+    res = cfg.submap_resolution  # 5 cm profile bins over 2 m of line: ~1.4 deg, 5 cm resolution
+    assert abs(v.relative[2]) < np.radians(1.5)
+    assert abs((v.relative[:2] - true[:2]) @ v.across) < res  # across the lines: right
+    # not end keyframes: no continuation
+    A2, B2 = dataclasses.replace(A, end=False), dataclasses.replace(B, end=False)
+    assert not verify([A2, B2], cand, cfg.model_copy(update={"continuation_radius_m": 3.0})).accepted

@@ -138,7 +138,7 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
     if planted is not None:
         candidates.append(planted)
     verifications = [verify(submaps, c, mc) for c in candidates]
-    closures = [Closure(submaps[c.a].node, submaps[c.b].node, v.relative, v.across)
+    closures = [Closure(submaps[c.a].node, submaps[c.b].node, v.relative, v.across, v.slides)
                 for c, v in zip(candidates, verifications) if v.accepted and not c.planted]
     if planted is not None and verifications[-1].accepted:
         log.error("the planted false loop-closure candidate was ACCEPTED: the verifier is too lax")
@@ -224,7 +224,7 @@ def make_report(result: MapBuild, anchor: str = "start") -> dict:
                "descriptor_distance": c.descriptor_distance, "fitness": v.fitness, "rmse_m": v.rmse,
                "peak_ratio": v.peak_ratio, "correction_m": v.correction_m, "correction_deg": v.correction_deg,
                "relative": [float(x) for x in v.relative],
-               "across": None if v.across is None else [float(x) for x in v.across]}
+               "across": None if v.across is None else [float(x) for x in v.across], "slides": v.slides}
         if v.accepted and not c.planted:
             r = next(res)
             row["residual_m"], row["residual_deg"], row["gnc_weight"] = r[0], float(np.degrees(r[1])), w
@@ -258,8 +258,19 @@ def write_build(result: MapBuild, out: str | Path, cfg: PipelineConfig, sources:
         write_tum(Trajectory(tr.t, result.optimised[sel]), out / f"optimised-{i:02d}-{tr.name}.tum",
                   header=f"pose graph with loop closures, {tr.name}")
     save_config(cfg, out / "config.yaml")
-    (out / "report.json").write_text(json.dumps(result.report, indent=1, default=float), encoding="utf-8")
+    (out / "report.json").write_text(json.dumps(_finite(result.report), indent=1, default=float), encoding="utf-8")
     return out
+
+
+def _finite(x):
+    """The report with non-finite numbers (a check not measured, an infinite RMSE) as null: strict JSON."""
+    if isinstance(x, dict):
+        return {k: _finite(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_finite(v) for v in x]
+    if isinstance(x, (float, np.floating)) and not np.isfinite(x):
+        return None
+    return x
 
 
 __all__ = [

@@ -10,6 +10,10 @@ FFT cross-correlation per heading) whose best peak must stand out against every 
 ``peak_exclusion_m`` away (a straight slides, a look-alike has rivals), then ICP (open3d point-to-point
 or point-to-plane) on the paint points, refined on the paint near the two keyframes: accepted when fitness, inlier RMSE, the peak ratio and the
 size of the correction against the odometry are all within bounds.
+Two kinds of closure hold across the paint and in heading only (``slides``; their noise along the paint is
+loose): a match ambiguous only along parallel lines (``mapping.slide_closures``), and two recording ends that
+meet end to end without shared paint, verified by line continuation (``mapping.end_keyframes`` and
+``mapping.continuation_radius_m``: :func:`continuation`).
 """
 from __future__ import annotations
 
@@ -34,6 +38,7 @@ class Submap:
     points: np.ndarray       # (N, 2) paint points in the keyframe frame, m
     normals: np.ndarray      # (N, 2) unit normals of the paint at those points
     descriptor: np.ndarray   # (bins,) ring histogram, sums to 1
+    end: bool = False        # at the recording's first or last node (mapping.end_keyframes): one-sided
 
 
 @dataclass
@@ -57,6 +62,7 @@ class Verification:
     correction_deg: float
     reason: str              # "ok" or the first check that failed
     across: np.ndarray | None = None  # (2,) unit vector in a's frame across the matched paint (see paint_across)
+    slides: bool = False     # accepted as a slide closure: holds across the paint and in heading only
 
 
 def path_length(poses: np.ndarray) -> np.ndarray:
@@ -98,8 +104,13 @@ def build_submaps(poses: np.ndarray, recording: np.ndarray, masks, seen, bev: Be
     for r in np.unique(recording):
         idx = np.flatnonzero(recording == r)
         s = path_length(poses[idx])
-        for target in np.arange(half, s[-1] - half + 1e-9, cfg.keyframe_spacing_m):
-            keys.append((r, idx, s, int(np.searchsorted(s, target))))
+        targets = list(np.arange(half, s[-1] - half + 1e-9, cfg.keyframe_spacing_m))
+        if cfg.end_keyframes:  # one-sided submaps at the recording's ends
+            targets = [0.0] + targets + [s[-1]]
+        for target in targets:
+            keys.append((r, idx, s, min(int(np.searchsorted(s, target)), len(s) - 1)))
+        if cfg.end_keyframes:
+            keys[-1] = (r, idx, s, len(s) - 1)
     for r, idx, s, k in tqdm(keys, desc="submaps", unit="keyframe", disable=not progress):
         near = np.flatnonzero(np.abs(s - s[k]) <= half)
         acc = LaneAccumulator(grid, bev)
@@ -108,7 +119,7 @@ def build_submaps(poses: np.ndarray, recording: np.ndarray, masks, seen, bev: Be
             acc.add(p, masks[idx[j]], seen[r])
         pts, nrm = paint_points(acc.probability(min(cfg.min_observations, 2.0)), grid, cfg.paint_threshold)
         out.append(Submap(int(idx[k]), int(r), float(s[k]), poses[idx[k]].copy(), pts, nrm,
-                          ring_descriptor(pts, radius, cfg.descriptor_bins)))
+                          ring_descriptor(pts, radius, cfg.descriptor_bins), k in (0, len(idx) - 1)))
     return out
 
 
@@ -122,6 +133,7 @@ def find_candidates(submaps: list[Submap], cfg) -> list[Candidate]:
     D = np.array([m.descriptor for m in submaps])
     rec = np.array([m.recording for m in submaps])
     s = np.array([m.s for m in submaps])
+    ends = np.array([m.end for m in submaps])
     out = []
     for b in range(len(submaps)):
         earlier = np.arange(b)
@@ -130,9 +142,12 @@ def find_candidates(submaps: list[Submap], cfg) -> list[Candidate]:
         dist = np.hypot(*(P[earlier, :2] - P[b, :2]).T)
         dyaw = np.abs(wrap_angle(P[earlier, 2] - P[b, 2]))
         desc = 0.5 * np.abs(D[earlier] - D[b]).sum(axis=1)
-        ok = ((sep >= cfg.min_separation_m) & (dist <= cfg.gate_radius_m) & (dyaw <= np.radians(cfg.gate_yaw_deg))
-              & (desc <= cfg.descriptor_max_distance))
-        for a in earlier[ok][np.argsort(desc[ok])][:cfg.max_candidates_per_keyframe]:
+        gates = (sep >= cfg.min_separation_m) & (dist <= cfg.gate_radius_m) & (dyaw <= np.radians(cfg.gate_yaw_deg))
+        ok = gates & (desc <= cfg.descriptor_max_distance)
+        picked = list(earlier[ok][np.argsort(desc[ok])][:cfg.max_candidates_per_keyframe])
+        if ends[b]:  # a recording's ends meet only each other: proposed besides (one-sided rings do not compare)
+            picked += [a for a in earlier[gates & ends[earlier]] if a not in picked]
+        for a in picked:
             out.append(Candidate(int(a), b, between(P[a], P[b]), float(desc[a]), float(sep[a])))
     return out
 
@@ -143,11 +158,12 @@ def _search_range(cand: Candidate, cfg) -> float:
     return min(cfg.max_correction_m + frac, cfg.gate_radius_m)
 
 
-def coarse_search(target: np.ndarray, source: np.ndarray, guess: np.ndarray, search_m: float, cfg
-                  ) -> tuple[np.ndarray, float, float]:
+def coarse_search(target: np.ndarray, source: np.ndarray, guess: np.ndarray, search_m: float, cfg,
+                  across: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
     """Best pose of ``source`` points in ``target``'s frame near ``guess``: headings guess +- search_yaw_deg,
     all translations within ``search_m`` by FFT cross-correlation of rasters at ``coarse_resolution``.
-    Returns (pose, best score, best score of any pose farther than ``peak_exclusion_m`` from it)."""
+    Returns (pose, best score, best score of any pose farther than ``peak_exclusion_m`` from it; with
+    ``across``, a unit vector in target's frame: farther than that in that direction only)."""
     res = cfg.coarse_resolution
     lo = target.min(axis=0) - search_m - 1.0
     hi = target.max(axis=0) + search_m + 1.0
@@ -175,7 +191,10 @@ def coarse_search(target: np.ndarray, source: np.ndarray, guess: np.ndarray, sea
     k, i, j = np.unravel_index(int(np.argmax(S)), S.shape)
     d_row, d_col = i - n_shift, j - n_shift
     rr, cc = np.meshgrid(np.arange(S.shape[1]) - n_shift, np.arange(S.shape[2]) - n_shift, indexing="ij")
-    far = np.hypot(rr - d_row, cc - d_col) * res > cfg.peak_exclusion_m
+    if across is None:
+        far = np.hypot(rr - d_row, cc - d_col) * res > cfg.peak_exclusion_m
+    else:  # shifts in metres: x = col, y = -row
+        far = np.abs((cc - d_col) * across[0] - (rr - d_row) * across[1]) * res > cfg.peak_exclusion_m
     rival = float(S[:, far].max()) if far.any() else 0.0
     pose = np.array([guess[0] + d_col * res, guess[1] - d_row * res, wrap_angle(yaws[k])])
     return pose, float(S[k, i, j]), rival
@@ -269,10 +288,70 @@ def verify(submaps: list[Submap], cand: Candidate, cfg) -> Verification:
                f"ICP left the coarse peak by {np.hypot(*moved[:2]):.2f} m"),
               (np.hypot(*between(full, pose)[:2]) <= cfg.icp_max_distance,
                f"local refinement moved {np.hypot(*between(full, pose)[:2]):.2f} m")]
-    reason = next((msg for ok, msg in checks if not ok), "ok")
-    across = paint_across(A, B, pose, cfg.icp_max_distance)[0] if reason == "ok" else None
+    failed = [msg for ok, msg in checks if not ok]
+    reason, slides, across = (failed[0] if failed else "ok"), False, None
+    if failed == [checks[2][1]] and cfg.slide_closures:  # ambiguous only: is it a slide along parallel lines?
+        across, parallel = paint_across(A, B, pose, cfg.icp_max_distance)
+        if parallel <= cfg.slide_max_ratio:  # then the rivals that count are those off across the lines
+            _, score, rival = coarse_search(A.points, B.points, cand.guess, search, cfg, across=across)
+            ratio = score / max(rival, 1e-9)
+            slides = ratio >= cfg.min_peak_ratio
+            reason = "ok" if slides else f"slide: peak ratio across the paint {ratio:.2f} < {cfg.min_peak_ratio}"
+    if reason != "ok" and A.end and B.end and cfg.continuation_radius_m > 0:
+        cont = continuation(A, B, cand, search, cfg)
+        if cont.accepted:
+            return cont
+        reason = f"{reason}; {cont.reason}"
+    if reason == "ok" and across is None:
+        across = paint_across(A, B, pose, cfg.icp_max_distance)[0]
     return Verification(reason == "ok", pose, fitness, rmse, ratio, float(np.hypot(*corr[:2])),
-                        float(np.degrees(abs(corr[2]))), reason, across)
+                        float(np.degrees(abs(corr[2]))), reason, across if reason == "ok" else None, slides)
+
+
+def line_direction(points: np.ndarray, span: float, step: float, bin_m: float) -> float:
+    """Heading (rad, within +-``span`` of the frame's x axis) of the paint lines among ``points`` (N, 2): the
+    direction whose normal projects them onto the sharpest profile (sum of squared histogram counts)."""
+    th = np.arange(-span, span + step / 2, step)
+    proj = points @ np.stack([-np.sin(th), np.cos(th)])  # (N, angles): position across lines at each heading
+    k = np.floor((proj - proj.min()) / bin_m).astype(int)
+    sharp = [np.sum(np.bincount(k[:, j]).astype(float) ** 2) for j in range(len(th))]
+    return float(th[int(np.argmax(sharp))])
+
+
+def continuation(A: Submap, B: Submap, cand: Candidate, search_m: float, cfg) -> Verification:
+    """Verify end keyframes ``A`` (earlier) and ``B`` whose submaps meet end to end: B's run stops short of
+    A's keyframe, so their paint hardly overlaps and ICP has nothing to match. Within
+    ``continuation_radius_m`` of A's keyframe, B's paint lines (placed by the odometry guess) must continue
+    A's: the difference of the two sides' line headings (:func:`line_direction`) corrects the heading, the
+    cross-correlation of their profiles across the lines the offset across. Along the lines nothing is
+    measured: a slide closure (``slides``), accepted when the across match is unique."""
+    r, res = cfg.continuation_radius_m, cfg.submap_resolution
+    span, step = np.radians(cfg.search_yaw_deg), np.radians(0.25)
+    pa = A.points[np.hypot(*A.points.T) < r]
+    pb = transform_points(cand.guess, B.points)
+    pb = pb[np.hypot(*pb.T) < r]
+    if len(pa) < 50 or len(pb) < 50:
+        return Verification(False, cand.guess, 0.0, np.inf, 0.0, 0.0, 0.0, "continuation: too little paint")
+    ta, tb = line_direction(pa, span, step, res), line_direction(pb, span, step, res)
+    pose = between(np.array([0.0, 0.0, tb - ta]), cand.guess)  # B turned about A's keyframe: lines as A's
+    pb = transform_points(pose, B.points)
+    pb = pb[np.hypot(*pb.T) < r]
+    n = np.array([-np.sin(ta), np.cos(ta)])  # across A's lines
+    edges = np.arange(-r, r + res, res)
+    ha, hb = np.histogram(pa @ n, edges)[0].astype(float), np.histogram(pb @ n, edges)[0].astype(float)
+    corr = np.correlate(ha, hb, "full")
+    lags = (np.arange(len(corr)) - (len(hb) - 1)) * res
+    i = int(np.argmax(corr))
+    far = np.abs(lags - lags[i]) > cfg.peak_exclusion_m
+    ratio = float(corr[i] / max(corr[far].max() if far.any() else 0.0, 1e-9))
+    pose[:2] += lags[i] * n
+    corr_pose = between(cand.guess, pose)
+    moved = float(np.hypot(*corr_pose[:2]))
+    checks = [(ratio >= cfg.min_peak_ratio, f"continuation: peak ratio across {ratio:.2f} < {cfg.min_peak_ratio}"),
+              (moved <= search_m, f"continuation: correction {moved:.2f} m > {search_m:.2f} m")]
+    reason = next((msg for ok, msg in checks if not ok), "ok")
+    return Verification(reason == "ok", pose, float("nan"), float("nan"), ratio, moved,
+                        float(np.degrees(abs(corr_pose[2]))), reason, n if reason == "ok" else None, reason == "ok")
 
 
 def planted_candidate(submaps: list[Submap], min_distance_m: float) -> Candidate | None:
@@ -301,8 +380,10 @@ __all__ = [
     "Verification",
     "build_submaps",
     "coarse_search",
+    "continuation",
     "find_candidates",
     "icp",
+    "line_direction",
     "paint_across",
     "paint_points",
     "path_length",

@@ -10,7 +10,8 @@ one index space). Factors, all built in :func:`build_graph`:
   (:class:`PointAnchor`): the point, fixed in node k's frame, must land on its chosen-frame position, std
   ``anchor_point_sigma_m``, Gaussian (:func:`add_point_anchors`);
 - ``BetweenFactorPose2(X(a), X(b))`` - each accepted loop closure (the registered relative pose), std
-  ``closure_sigma`` (with ``closure_sigma_across``: that std across the matched paint, :func:`closure_noise`),
+  ``closure_sigma`` (with ``closure_sigma_across``: that std across the matched paint, :func:`closure_noise`;
+  a slide closure: ``slide_along_sigma_m`` along the paint, it measures only across it and the heading),
   robust so that one wrong closure cannot bend the map (below).
 
 Solver (``mapping.robust_kernel``): ``gnc`` (default) = graduated non-convexity (gtsam
@@ -39,6 +40,7 @@ class Closure:
     b: int                   # node of the later keyframe
     relative: np.ndarray     # (3,) pose of X(b) in X(a)'s frame
     across: np.ndarray | None = None  # (2,) unit vector in a's frame across the matched paint (None: isotropic)
+    slides: bool = False     # a slide closure: holds across the paint and in heading only (needs ``across``)
 
 
 @dataclass
@@ -76,12 +78,16 @@ def closure_noise(c: Closure, cfg) -> gtsam.noiseModel.Base:
     it (the registration slides along the lines, it hardly errs across them). The translation covariance
     is expressed in b's frame, where BetweenFactorPose2 measures its error."""
     sxy, syaw = cfg.closure_sigma
-    if cfg.closure_sigma_across is None or c.across is None:
+    if c.slides:  # a slide closure (Verification.slides): across as a closure is, along it knows nothing
+        across, sxy = sxy if cfg.closure_sigma_across is None else cfg.closure_sigma_across, cfg.slide_along_sigma_m
+    elif cfg.closure_sigma_across is None or c.across is None:
         return gtsam.noiseModel.Diagonal.Sigmas(np.array([sxy, sxy, syaw]))
+    else:
+        across = cfg.closure_sigma_across
     ca, sa = np.cos(c.relative[2]), np.sin(c.relative[2])
     a = np.array([[ca, sa], [-sa, ca]]) @ np.asarray(c.across, float)  # a's frame -> b's frame
     cov = np.zeros((3, 3))
-    cov[:2, :2] = sxy ** 2 * np.eye(2) + (cfg.closure_sigma_across ** 2 - sxy ** 2) * np.outer(a, a)
+    cov[:2, :2] = sxy ** 2 * np.eye(2) + (across ** 2 - sxy ** 2) * np.outer(a, a)
     cov[2, 2] = syaw ** 2
     return gtsam.noiseModel.Gaussian.Covariance(cov)
 
@@ -145,7 +151,11 @@ def optimise(poses: np.ndarray, recording: np.ndarray, priors, closures: list[Cl
 
 
 def closure_residuals(poses: np.ndarray, closures: list[Closure]) -> np.ndarray:
-    """(M, 2) per closure: translation (m) and |yaw| (rad) disagreement of ``poses`` with it."""
-    r = [between(between(poses[c.a], poses[c.b]), c.relative) for c in closures]
-    r = np.array(r).reshape(-1, 3)
-    return np.stack([np.hypot(r[:, 0], r[:, 1]), np.abs(r[:, 2])], axis=-1)
+    """(M, 2) per closure: translation (m; of a slide closure across the paint only) and |yaw| (rad)
+    disagreement of ``poses`` with it."""
+    out = np.zeros((len(closures), 2))
+    for i, c in enumerate(closures):
+        est = between(poses[c.a], poses[c.b])  # b in a's frame, as c.relative
+        d = est[:2] - c.relative[:2]
+        out[i] = (abs(d @ np.asarray(c.across)) if c.slides else np.hypot(*d)), abs(between(est, c.relative)[2])
+    return out
