@@ -68,6 +68,7 @@ odometry:
 # Particle-filter measurement front end: map views, chamfer or HOG similarity, MCL with recovery.
 pf:
   n_particles: 200  # particles while tracking
+  seed: 0  # particle filter random seed (the Localizer's unless it is given one)
   n_init: 2000  # dense cloud at start, after a gap and on recovery; the best are kept
   converged_spread_m: 0.5  # cut the dense cloud to n_particles once its weighted xy spread is below, m
   dense_max_updates: 60  # cut the dense cloud after this many updates anyway
@@ -176,6 +177,7 @@ mapping:
   max_correction_fraction: 0.05  # ... plus this fraction of the path between
   closure_sigma: [0.05, 0.01]  # closure factor std (m, rad)
   closure_sigma_across: null  # closure std across the matched paint, m (null = closure_sigma[0] every way); closure_sigma[0] then holds along it, where a registration slides
+  closure_sigma_across_points: null  # closure_sigma_across for the solve with hand-marked points (--anchor-points; null = closure_sigma_across): there the points hold the map's shape, and the closures' place-bound across errors, which tightly weighted bend a map held only at its start, just align the laps
   robust_kernel: gnc  # closure outliers: graduated non-convexity (Geman-McClure), or LM with a fixed kernel
   robust_param: 2.0  # cauchy / huber: kernel width on the whitened closure error, sigmas
   start_sigma: [0.01, 0.01, 0.005]  # start prior std where the recording gives none / anchor none (m, m, rad)

@@ -1,7 +1,7 @@
 """Map-building benchmark on simulated laps of the shipped map (issue 8's "done when" figures).
 
     OMP_NUM_THREADS=1 python eval/bench_mapping.py [--laps 3] [--fps 30] [--seed 1] [--data /tmp/fgloc-mapping]
-        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600] [--anchor-points 4] [--gt-closures]
+        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600 [--pf-seeds 3]] [--anchor-points 4] [--gt-closures]
         [--config eval/mapping_sim.yaml] [--set section.key=value ...]
     OMP_NUM_THREADS=1 python eval/bench_mapping.py --duckietown [--anchor-points 8] [--set section.key=value ...]
 
@@ -16,7 +16,9 @@ on the GT poses (lane masks only) and on the optimised poses rigidly aligned to 
 error of the verified relative poses against GT. ``--localize N`` localises N frames of a fresh lap
 (seed + 1) on the built map, on the true map and on the masks accumulated on the GT poses (``<keep>-gt``;
 the floor for any pose-graph or anchoring fix) with fgloc.pipeline.localize_recording and prints the
-lateral errors, whole run and after the first SETTLE_S s. ``--anchor-points N`` simulates N hand-marked
+lateral errors, whole run and after the first SETTLE_S s (``--pf-seeds K``: K runs per map with particle
+filter seeds 0..K-1 and their mean: one run varies by up to 0.6 cm after SETTLE_S s, 3 cm whole-run), and
+for each built map its lateral offset from the true map along the lap (no particle filter). ``--anchor-points N`` simulates N hand-marked
 points (N graph nodes spread evenly along the first lap: their optimised position paired with their GT
 position, what a team gets by marking N surveyed spots), builds again with them (fgloc.mapping.build_map
 anchor_points) and prints the fit and the same table for the anchored map; with ``--localize`` the fresh
@@ -180,19 +182,58 @@ def simulated_anchor_points(result, gt: Trajectory, laps: float, n: int) -> np.n
 SETTLE_S = 6.0  # the convergence from the start sigma, the same on every map
 
 
-def localize(n: int, maps: dict[str, Path], data: Path, fps: float, seed: int, route: str, cfg, out_root: Path) -> None:
+def lateral_offsets(built: LaneMap, truth: LaneMap, poses: np.ndarray, span: float = 0.06, step: float = 0.005
+                    ) -> np.ndarray:
+    """(N,) m: at each pose, the sideways shift of the view of ``built`` that best matches (correlation) the
+    view of ``truth`` there (kart BEV, paint blurred by 1.5 cm): the built map's own lateral error where a
+    car drives, with no particle filter in the way; +-``span`` is the search edge; NaN where the true view
+    has no paint or the match does not change sideways."""
+    from fgloc.pf.views import MapViews
+
+    shifts = np.arange(-span, span + step / 2, step)
+    true_views = MapViews(truth, BevGrid(), blur_m=0.015).render(poses)
+    built_views = MapViews(built, BevGrid(), blur_m=0.015)
+    out = np.empty(len(poses))
+    for i, p in enumerate(poses):
+        cand = compose(np.broadcast_to(p, (len(shifts), 3)), np.column_stack([0 * shifts, shifts, 0 * shifts]))
+        score = (built_views.render(cand) * true_views[i]).sum(axis=(1, 2))
+        out[i] = shifts[int(np.argmax(score))] if np.ptp(score) > 1e-6 * max(score.max(), 1e-12) else np.nan
+    return out
+
+
+def localize(n: int, maps: dict[str, Path], data: Path, fps: float, seed: int, route: str, cfg, out_root: Path,
+             pf_seeds: int = 1) -> None:
+    """The fresh lap on the true map and on each of ``maps``; with ``pf_seeds`` K > 1 K times per map (particle
+    filter seeds 0..K-1: one run's figures vary by up to 0.7 cm) and the mean of the K runs' RMSEs."""
     from fgloc.pipeline import localize_recording
 
     rec = recording(data / f"fresh-{route}-{fps:g}fps-{seed}", 1.0, fps, seed, route)
+    gt = rec.groundtruth
+    every = max(1, round(fps / 2))
+    at, late_gt = gt.poses[:n:every], (gt.t[:n:every] >= gt.t[0] + SETTLE_S)
     for label, m in {"true map": MAP, **maps}.items():
-        out = out_root / f"localize-{label.replace(' ', '-')}"
-        s = localize_recording(dataclasses.replace(rec, map_path=m), cfg, out, max_frames=n, progress=False)
-        lat = s["metrics"]["vehicle_frame"]["lateral_m"]
-        e = np.genfromtxt(out / "errors.csv", delimiter=",", names=True)
-        late = e["lateral"][e["t"] >= e["t"][0] + SETTLE_S]
-        print(f"  on the {label:<18}: {s['frames']} frames, lateral error median {100 * lat['median']:.1f} cm, "
-              f"p95 {100 * lat['p95']:.1f} cm, rmse {100 * lat['rmse']:.1f} cm; after the first {SETTLE_S:g} s: "
-              f"mae {100 * np.mean(np.abs(late)):.1f} cm, rmse {100 * np.sqrt(np.mean(late ** 2)):.1f} cm")
+        if label != "true map":
+            off = np.abs(lateral_offsets(read_map(m), read_map(MAP), at))
+            print(f"  {label}: lateral offset from the true map along the lap ({np.isfinite(off).sum()} GT poses, "
+                  f"every {every} frames) mean {100 * np.nanmean(off):.2f} cm, after the first {SETTLE_S:g} s "
+                  f"{100 * np.nanmean(off[late_gt]):.2f} cm, max {100 * np.nanmax(off):.1f} cm")
+        rmse = []
+        for k in range(pf_seeds):
+            out = out_root / (f"localize-{label.replace(' ', '-')}" + (f"-pf{k}" if pf_seeds > 1 else ""))
+            run_cfg = cfg.model_copy(update={"pf": cfg.pf.model_copy(update={"seed": k})}) if pf_seeds > 1 else cfg
+            s = localize_recording(dataclasses.replace(rec, map_path=m), run_cfg, out, max_frames=n, progress=False)
+            lat = s["metrics"]["vehicle_frame"]["lateral_m"]
+            e = np.genfromtxt(out / "errors.csv", delimiter=",", names=True)
+            late = e["lateral"][e["t"] >= e["t"][0] + SETTLE_S]
+            rmse.append((lat["rmse"], np.sqrt(np.mean(late ** 2))))
+            print(f"  on the {label:<18}{f' (pf seed {k})' if pf_seeds > 1 else ''}: {s['frames']} frames, lateral "
+                  f"error median {100 * lat['median']:.1f} cm, p95 {100 * lat['p95']:.1f} cm, rmse {100 * lat['rmse']:.1f} "
+                  f"cm; after the first {SETTLE_S:g} s: mae {100 * np.mean(np.abs(late)):.1f} cm, rmse "
+                  f"{100 * rmse[-1][1]:.1f} cm")
+        if pf_seeds > 1:
+            whole, after = 100 * np.mean(rmse, axis=0)
+            print(f"  on the {label:<18}: mean of {pf_seeds} pf seeds: lateral rmse {whole:.1f} cm; after the first "
+                  f"{SETTLE_S:g} s {after:.1f} cm")
 
 
 def main() -> None:
@@ -206,6 +247,8 @@ def main() -> None:
     ap.add_argument("--keep", type=Path, default=None, help="write the built map folder here")
     ap.add_argument("--compare-icp", action="store_true")
     ap.add_argument("--localize", type=int, default=0, help="frames of a fresh lap to localise on both maps")
+    ap.add_argument("--pf-seeds", type=int, default=1, help="with --localize: localise each map this many times "
+                    "(particle filter seeds 0..K-1) and print the mean")
     ap.add_argument("--gt-closures", action="store_true", help="with --keep: also the map whose accepted closures "
                     "take their relative poses from GT (and the same anchor points): what perfect closures give")
     ap.add_argument("--anchor-points", type=int, default=0, help="anchor the build by N simulated hand-marked "
@@ -304,18 +347,19 @@ def main() -> None:
     if args.localize and args.keep is not None:
         print(f"localising {args.localize} frames of a fresh lap:")
         localize(args.localize, maps, args.data, args.fps, args.seed + 1, args.route, load_config(),
-                 args.keep.parent)
+                 args.keep.parent, args.pf_seeds)
 
 
-def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int = 0) -> None:
+def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int = 0) -> dict | None:
     """The real Duckietown run: build with eval/mapping_duckietown.yaml and the calibrated camera; trajectory
     error vs GT before / after closure (GT with y < 0 excluded: watchtower error, see the data README) and
     the built paint's distance to the town map's paint. ``anchor_points`` N: also the build anchored by N
-    nodes spread along the run (GT y >= 0), their built position paired with their GT position."""
+    nodes spread along the run (GT y >= 0), their built position paired with their GT position. Returns the
+    figures (eval/realdata.py tabulates them), None without the data."""
     data = Path(os.environ.get("FGLOC_DATA", REPO.parent / "shared" / "data")) / "duckietown-autobot04"
     if not data.is_dir():
         print(f"{data} is absent: no Duckietown figures")
-        return
+        return None
     from fgloc.formats.camera import read_camera
 
     cfg = load_config(REPO / "eval" / "mapping_duckietown.yaml", overrides)
@@ -339,7 +383,7 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
                   f"fitness {c['fitness']:.2f}, rmse {100 * c['rmse_m']:.1f} cm, correction {100 * c['correction_m']:.0f} cm, "
                   f"residual {100 * c.get('residual_m', np.nan):.1f} cm, GNC weight {c.get('gnc_weight')}")
 
-    def trajectory_line(label: str, poses: np.ndarray) -> None:
+    def trajectory_line(label: str, poses: np.ndarray) -> dict:
         a = associate(Trajectory(track.t, poses), rec.groundtruth)
         keep = a.gt[:, 1] >= 0
         e = np.linalg.norm(a.est[keep, :2] - a.gt[keep, :2], axis=1)
@@ -348,11 +392,13 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
         print(f"  trajectory error vs GT (y >= 0) {label:<6}: median {100 * np.median(e):.1f} cm, "
               f"p95 {100 * np.percentile(e, 95):.1f} cm, max {100 * e.max():.1f} cm; SE(2)-aligned median "
               f"{100 * np.median(ea):.1f} cm, max {100 * ea.max():.1f} cm")
+        return {"median_m": float(np.median(e)), "p95_m": float(np.percentile(e, 95)), "max_m": float(e.max()),
+                "aligned_median_m": float(np.median(ea))}
 
-    trajectory_line("before", result.odometry)
-    trajectory_line("after", result.optimised)
+    out = {"proposed": r["proposed"], "accepted": r["accepted"],
+           "before": trajectory_line("before", result.odometry), "after": trajectory_line("after", result.optimised)}
     truth = read_map(data / "map")
-    chamfer_line("built map (start-pose frame)", result.lane_map, result.observed, truth)
+    out["paint"] = chamfer_line("built map (start-pose frame)", result.lane_map, result.observed, truth)
     if anchor_points:
         g, _ = interpolate_poses(rec.groundtruth.t, rec.groundtruth.poses, track.t)
         ok = np.flatnonzero(g[:, 1] >= 0)
@@ -363,9 +409,11 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
         print(f"  anchored by {anchor_points} GT points: rigid fit residual rmse {100 * f['rigid_rmse_m']:.1f} cm, "
               f"after the graph with them {100 * f['rmse_m']:.1f} cm")
         trajectory_line(f"{anchor_points} points", anchored.optimised)
-        chamfer_line(f"built map ({anchor_points} points)", anchored.lane_map, anchored.observed, truth)
+        out["paint_points"] = chamfer_line(f"built map ({anchor_points} points)", anchored.lane_map,
+                                           anchored.observed, truth)
     a = associate(Trajectory(track.t, result.optimised), rec.groundtruth)
-    chamfer_line("map on GT poses (masks + BEV only)", *map_on(a.gt, [track], cfg), truth)
+    out["paint_gt_poses"] = chamfer_line("map on GT poses (masks + BEV only)", *map_on(a.gt, [track], cfg), truth)
+    return out
 
 
 def track_path(result) -> float:

@@ -12,7 +12,8 @@ Steps:
    scored without GT poses at y < 0), and for Duckietown the camera-to-GT clock offset where the VO's
    heading changes best match the GT's (``eval/gt_quality.py``).
 4. ``eval/suites/realdata.yaml`` (every back end on Duckietown, GT y < 0 excluded) via ``fgloc.suite``.
-5. ``docs/results/realdata/README.md`` (tables, targets of issue 11 with pass/fail) and figures
+5. Duckietown map building with loop closure (``eval/bench_mapping.py`` ``duckietown``).
+6. ``docs/results/realdata/README.md`` (tables, targets of issue 11 with pass/fail) and figures
    (tools/make_realdata_figures.py); a diagnostic table scores the same Duckietown trajectories on the GT
    clock and without the GT poses that fail the GT's own heading-vs-motion check, and the image check of the GT
    heading (``eval/gt_quality.py``).
@@ -167,7 +168,27 @@ def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None =
     return rows
 
 
-def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str], diag: dict | None = None) -> Path:
+def mapping_lines(m: dict) -> list[str]:
+    """The Duckietown map-building section (figures of ``bench_mapping.duckietown``)."""
+    cm = lambda x: f"{100 * x:.1f}"  # noqa: E731
+    b, a, p = m["before"], m["after"], m["paint"]
+    return ["## Duckietown autobot04: map building with loop closure", "",
+            ("`fgloc build-map` (`eval/mapping_duckietown.yaml`, the calibrated camera, anchored at the start pose; "
+             "`eval/bench_mapping.py --duckietown` prints the same). The run stops 0.4-0.5 m short of its start: "
+             "its ends are closed by line continuation (README, map building). Trajectory error of the graph nodes "
+             "against GT (y >= 0), paint: chamfer distance between the built and the town map's paint. Target "
+             "(issue 11): paint median < 3 cm with the loop closed."), "",
+            "| closures accepted / proposed | trajectory error before closure: median / p95 / max cm | after | "
+            "paint median / p95 cm | paint on GT poses (masks + BEV only) | target met |", "|---|---|---|---|---|---|",
+            f"| {m['accepted']} / {m['proposed']} | {cm(b['median_m'])} / {cm(b['p95_m'])} / {cm(b['max_m'])} | "
+            f"{cm(a['median_m'])} / {cm(a['p95_m'])} / {cm(a['max_m'])} | {cm(p['both_median_m'])} / "
+            f"{cm(p['both_p95_m'])} | {cm(m['paint_gt_poses']['both_median_m'])} / "
+            f"{cm(m['paint_gt_poses']['both_p95_m'])} | "
+            f"{'yes' if m['accepted'] > 0 and p['both_median_m'] < 0.03 else 'no'} |", ""]
+
+
+def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str], diag: dict | None = None,
+                 mapping: dict | None = None) -> Path:
     heads = ["recording", "back end", "frames scored / with GT", "lateral MAE m", "heading MAE rad",
              "longitudinal RMSE m", "ATE RMSE m", "max error m", "RPE %", "frames/s", "issue-11 targets met"]
     md = ["# Real data results", "",
@@ -230,6 +251,8 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
                "where it does not |"), "|---|---|---|---|---|---|---|"]
         md += ["| " + " | ".join(r) + " |" for r in diag["rows"]]
         md += [""]
+    if mapping:
+        md += mapping_lines(mapping)
     md += [
            "## RDW kart stills", "", ("Stitched BEV of the three cameras and HSV lane masks: "
            "[`docs/figures/rdw_bev_masks.png`](../../figures/rdw_bev_masks.png) (tools/convert_rdw.py)."), "",
@@ -283,7 +306,8 @@ def main() -> None:
             "rows": diagnostic_rows([r for r in results if r["job"] == "duckietown"], rec.groundtruth,
                                     duck["clock_offset_s"], check)}
     print(json.dumps({k: v for k, v in diag.items() if k != "rows"}, indent=1))
-    print(f"wrote {write_readme(results, drift_rows, names, diag)}")
+    mapping = _tool("bench_mapping", "eval").duckietown(None)
+    print(f"wrote {write_readme(results, drift_rows, names, diag, mapping)}")
 
 
 if __name__ == "__main__":

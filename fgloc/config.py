@@ -130,6 +130,7 @@ class ParticleConfig(Section):
     """Particle-filter measurement front end: map views, chamfer or HOG similarity, MCL with recovery."""
 
     n_particles: int = Field(200, gt=0, description="particles while tracking")
+    seed: int = Field(0, description="particle filter random seed (the Localizer's unless it is given one)")
     n_init: int = Field(2000, gt=0, description="dense cloud at start, after a gap and on recovery; the best are kept")
     converged_spread_m: float = Field(
         0.5, gt=0, description="cut the dense cloud to n_particles once its weighted xy spread is below, m")
@@ -306,6 +307,10 @@ class MappingConfig(Section):
     closure_sigma_across: float | None = Field(
         None, gt=0, description="closure std across the matched paint, m (null = closure_sigma[0] every way); "
         "closure_sigma[0] then holds along it, where a registration slides")
+    closure_sigma_across_points: float | None = Field(
+        None, gt=0, description="closure_sigma_across for the solve with hand-marked points (--anchor-points; null "
+        "= closure_sigma_across): there the points hold the map's shape, and the closures' place-bound across "
+        "errors, which tightly weighted bend a map held only at its start, just align the laps")
     robust_kernel: Literal["gnc", "cauchy", "huber"] = Field(
         "gnc", description="closure outliers: graduated non-convexity (Geman-McClure), or LM with a fixed kernel")
     robust_param: float = Field(2.0, gt=0, description="cauchy / huber: kernel width on the whitened closure error, sigmas")

@@ -120,13 +120,14 @@ class Localizer:
     :class:`~fgloc.backend.batch.BatchGraph` (``self.batch``) for smoothing after the run."""
 
     def __init__(self, config: PipelineConfig, camera: CameraModel, lane_map: LaneMap, start_pose,
-                 start_sigma=None, backend: str | None = None, seed: int = 0, record_batch: bool = False):
+                 start_sigma=None, backend: str | None = None, seed: int | None = None, record_batch: bool = False):
         self.config = config
         self.grid = BevGrid.from_config(config.bev)
         self.warper = BevWarper(camera, self.grid)
         self.lanes = LaneDetector(config.lanes)
         self.vo = VisualOdometry(config.odometry, self.grid, camera)
-        self.pf = ParticleFilter(config.pf, lane_map, self.grid, seed=seed, valid=self.warper.valid)
+        self.pf = ParticleFilter(config.pf, lane_map, self.grid, seed=config.pf.seed if seed is None else seed,
+                                 valid=self.warper.valid)
         self.backend_kind = backend or config.backend.kind
         self.backend = make_backend(config, self.backend_kind)
         self.batch = None

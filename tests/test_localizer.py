@@ -172,3 +172,15 @@ def test_missing_paint_and_a_wrong_map_are_logged(sim_clip, tmp_path):
     first, last = read_faults(wrong)["faults"][0]["frames"][0]
     hits = [i for i, e in _events(wrong) if "odometry" in e or "matched the map badly" in e]
     assert hits and first <= hits[0] <= last, (hits, first, last)
+
+
+def test_pf_seed_comes_from_the_config_unless_given(sim_clip):
+    """pf.seed seeds the particle filter (eval/bench_mapping.py --pf-seeds repeats runs with it); an explicit
+    seed argument wins."""
+    rec = read_recording(sim_clip)
+    def cloud(cfg, **kw):
+        return Localizer(cfg, rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma, **kw).pf.poses.copy()
+    a, b = cloud(load_config()), cloud(load_config(None, ["pf.seed=1"]))
+    assert not np.allclose(a, b)
+    assert np.allclose(cloud(load_config(None, ["pf.seed=1"]), seed=0), a)
+    assert np.allclose(cloud(load_config(None, ["pf.seed=1"])), b)

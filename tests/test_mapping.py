@@ -553,3 +553,50 @@ def test_continuation_closes_two_run_ends_that_only_meet():
     # not end keyframes: no continuation
     A2, B2 = dataclasses.replace(A, end=False), dataclasses.replace(B, end=False)
     assert not verify([A2, B2], cand, cfg.model_copy(update={"continuation_radius_m": 3.0})).accepted
+
+
+def test_points_solve_weights_closures_across_by_its_own_sigma(monkeypatch):
+    """mapping.closure_sigma_across_points replaces closure_sigma_across in the solve with anchor points only."""
+    import fgloc.mapping.build as B
+    seen = []
+    monkeypatch.setattr(B, "optimise", lambda *a, **k: (seen.append(a[4].closure_sigma_across), (a[0], {}))[1])
+    poses = np.column_stack([np.arange(5.0), np.zeros(5), np.zeros(5)])
+    points = np.array([[0.0, 0.0, 0.0, 0.0], [4.0, 0.0, 4.0, 0.0], [2.0, 1.0, 2.0, 1.0]])
+    for across, points_sigma, want in ((None, 0.05, 0.05), (0.02, None, 0.02), (0.02, 0.05, 0.05)):
+        mc = load_config().mapping.model_copy(update={"closure_sigma_across": across,
+                                                      "closure_sigma_across_points": points_sigma})
+        B.solve_with_points(poses, np.zeros(5, int), [(0, poses[0], np.eye(3))], [], mc, points, poses)
+        assert seen[-1] == want
+
+
+def test_duckietown_build_closes_its_loop_by_line_continuation():
+    """Real data: the whole Duckietown run built with eval/mapping_duckietown.yaml (start-pose anchored). Its
+    end stops 0.4-0.5 m short of its start; the end pair is accepted as a slide closure by line continuation,
+    and the trajectory error against GT (y >= 0) drops (measured median 29.7 -> 20.7 cm)."""
+    import dataclasses
+    from pathlib import Path
+
+    from conftest import data_path
+
+    from fgloc.formats.camera import read_camera
+    from fgloc.formats.recording import read_recording
+    from fgloc.mapping import track_recording
+    from fgloc.metrics import associate
+
+    root = data_path("duckietown-autobot04")
+    repo = Path(__file__).resolve().parents[1]
+    rec = dataclasses.replace(read_recording(root),
+                              camera=read_camera(repo / "configs" / "cameras" / "duckietown-autobot04.yaml"))
+    cfg = load_config(repo / "eval" / "mapping_duckietown.yaml")
+    track = track_recording(rec, cfg, anchor="start", progress=False)
+    result = build_map([track], cfg, anchor="start", progress=False)
+    ends = [(c, v) for c, v in zip(result.candidates, result.verifications)
+            if result.submaps[c.a].end and result.submaps[c.b].end and not c.planted]
+    assert any(v.accepted and v.slides for _, v in ends), [v.reason for _, v in ends]
+
+    def median_error(poses):
+        a = associate(Trajectory(track.t, poses), rec.groundtruth)
+        keep = a.gt[:, 1] >= 0
+        return float(np.median(np.linalg.norm(a.est[keep, :2] - a.gt[keep, :2], axis=1)))
+    before, after = median_error(result.odometry), median_error(result.optimised)
+    assert after < before - 0.05, (before, after)  # measured 0.297 -> 0.207 m

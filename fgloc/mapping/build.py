@@ -178,10 +178,13 @@ def solve_with_points(odometry: np.ndarray, recording: np.ndarray, priors, closu
                       points: np.ndarray, optimised: np.ndarray, fit: AnchorFit | None = None
                       ) -> tuple[np.ndarray, dict, AnchorFit]:
     """The graph solved again with the anchor ``points`` ((N, 4), built frame = ``optimised``) as factors,
-    every start prior wide (the points place the map), from ``optimised`` moved by their rigid fit
+    every start prior wide (the points place the map; closures weighted across the paint by
+    ``closure_sigma_across_points`` where set), from ``optimised`` moved by their rigid fit
     (``fit``: :func:`fit_anchor` of the points, computed when not given). Returns (poses, graph stats, the
     fit with the points' residuals after the solve and their nodes)."""
     fit = fit if fit is not None else fit_anchor(points)
+    if mc.closure_sigma_across_points is not None:
+        mc = mc.model_copy(update={"closure_sigma_across": mc.closure_sigma_across_points})
     anchors = point_anchors(points, optimised)
     poses, graph = optimise(odometry, recording, [(k, pose, wide_prior(mc)) for k, pose, _ in priors], closures,
                             mc, anchors=anchors, start=fit.apply(optimised))

@@ -343,7 +343,10 @@ def continuation(A: Submap, B: Submap, cand: Candidate, search_m: float, cfg) ->
     lags = (np.arange(len(corr)) - (len(hb) - 1)) * res
     i = int(np.argmax(corr))
     far = np.abs(lags - lags[i]) > cfg.peak_exclusion_m
-    ratio = float(corr[i] / max(corr[far].max() if far.any() else 0.0, 1e-9))
+    if not far.any():
+        return Verification(False, cand.guess, 0.0, np.inf, 0.0, 0.0, 0.0,
+                            "continuation: radius too small to check the peak against peak_exclusion_m")
+    ratio = float(corr[i] / max(corr[far].max(), 1e-9))
     pose[:2] += lags[i] * n
     corr_pose = between(cand.guess, pose)
     moved = float(np.hypot(*corr_pose[:2]))
