@@ -150,6 +150,7 @@ def image_check(rec, cfg, offset: float = 0.0, every: int = 1, span: float = np.
     (frames outside the GT or in a GT gap over ``max_gt_gap`` s are left out). Arrays per checked frame:
     ``index``, ``t`` (camera clock), ``gt`` (N, 3), ``distance``, ``best_offset`` (rad)."""
     from fgloc.bev import BevGrid, BevWarper
+    from fgloc.formats import FormatError
     from fgloc.lanes import LaneDetector
     from fgloc.metrics import interpolate_poses
     from fgloc.pf import ParticleFilter
@@ -160,7 +161,13 @@ def image_check(rec, cfg, offset: float = 0.0, every: int = 1, span: float = np.
     pf = ParticleFilter(cfg.pf, rec.load_map(), grid, valid=warper.valid)
     gt_at, ok = interpolate_poses(rec.groundtruth.t, rec.groundtruth.poses, rec.timestamps + offset, max_gt_gap)
     ok[np.arange(len(ok)) % every > 0] = False
-    frames = [f for f in rec.frames() if ok[f.index]]
+    frames = []
+    for i in np.flatnonzero(ok):  # only the frames checked are read; unreadable ones are left out
+        try:
+            frames.append(rec[int(i)])
+        except FormatError as e:
+            print(f"skipping unreadable frame {i}: {e}")
+            rec.skipped.append(int(i))
     index = np.array([f.index for f in frames], int)  # readable frames only
     masks = [lanes.mask(warper.warp(f.image), warper.valid) for f in frames]
     d, best = best_heading_offsets(pf, masks, gt_at[index], warper.valid, span, step)
