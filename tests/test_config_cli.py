@@ -6,10 +6,8 @@ import sys
 
 import pytest
 import yaml
-from typer.testing import CliRunner
 
 from conftest import REPO
-from fgloc.cli import app
 from fgloc.config import ConfigError, PipelineConfig, config_to_yaml, load_config
 
 
