@@ -198,6 +198,9 @@ def build_map(recordings: List[Path] = typer.Argument(..., help="recording folde
               resolution: Optional[float] = typer.Option(None, help="map m/px (default: mapping.resolution)"),
               camera: Optional[Path] = typer.Option(None, help="camera.yaml to use instead of the recordings' own"),
               max_frames: Optional[int] = typer.Option(None, "--max-frames", help="use only the first N frames"),
+              exclude_y_below: Optional[float] = typer.Option(
+                  None, "--exclude-y-below", help="score the trajectory against GT without GT poses whose y (m) is "
+                  "below this, e.g. 0 for the Duckietown run (a watchtower error, see the data README)"),
               overwrite: bool = OverwriteOpt) -> None:
     """Build a lane map from recorded laps, with loop closure."""
     from dataclasses import replace
@@ -238,7 +241,7 @@ def build_map(recordings: List[Path] = typer.Argument(..., help="recording folde
             tracks.append(track_recording(rec, cfg, anchor=anchor, max_frames=max_frames))
         except ValueError as e:
             _fail(str(e))
-    result = run_build(tracks, cfg, anchor=anchor, anchor_points=points)
+    result = run_build(tracks, cfg, anchor=anchor, anchor_points=points, exclude_y_below=exclude_y_below)
     write_build(result, folder, cfg, [str(p) for p in recordings])
 
     r = result.report
@@ -259,7 +262,9 @@ def build_map(recordings: List[Path] = typer.Argument(..., help="recording folde
             b, a = e["before"]["translation_m"], e["after"]["translation_m"]
             console.print(f"{e['recording']}: trajectory error vs ground truth before / after closure: median "
                           f"{b['median']:.3f} / {a['median']:.3f} m, p95 {b['p95']:.3f} / {a['p95']:.3f} m, "
-                          f"max {b['max']:.3f} / {a['max']:.3f} m")
+                          f"max {b['max']:.3f} / {a['max']:.3f} m"
+                          + (f" ({e['excluded_gt_y_below']['poses']} GT poses at y < "
+                             f"{e['excluded_gt_y_below']['y_m']:g} m excluded)" if "excluded_gt_y_below" in e else ""))
     p = r["planted_false_candidate"]
     if p is not None:
         console.print(f"planted false candidate: {'ACCEPTED (verifier too lax!)' if p['accepted'] else 'rejected'} "

@@ -600,3 +600,15 @@ def test_duckietown_build_closes_its_loop_by_line_continuation():
         return float(np.median(np.linalg.norm(a.est[keep, :2] - a.gt[keep, :2], axis=1)))
     before, after = median_error(result.odometry), median_error(result.optimised)
     assert after < before - 0.05, (before, after)  # measured 0.297 -> 0.207 m
+
+
+def test_report_scores_the_trajectory_without_gt_below_a_y(built):
+    """build-map --exclude-y-below: the report's trajectory error leaves those GT poses out and says how many."""
+    from fgloc.mapping.build import make_report
+    result, track, true, _, _ = built
+    full = make_report(result)["trajectory_error"][0]
+    cut = make_report(result, exclude_y_below=0.0)["trajectory_error"][0]
+    n_below = int((true[:, 1] < 0).sum())
+    assert 0 < n_below < len(true) and cut["excluded_gt_y_below"]["poses"] == n_below
+    assert cut["after"]["translation_m"]["n"] == full["after"]["translation_m"]["n"] - n_below
+    assert "excluded_gt_y_below" not in full

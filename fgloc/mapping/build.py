@@ -117,10 +117,12 @@ def map_grid_for(poses: np.ndarray, bev: BevGrid, resolution: float, margin: flo
 
 
 def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", progress: bool = True,
-              resolution: float | None = None, anchor_points: np.ndarray | None = None) -> MapBuild:
+              resolution: float | None = None, anchor_points: np.ndarray | None = None,
+              exclude_y_below: float | None = None) -> MapBuild:
     """Closures, pose graph and map from tracked recordings (:func:`track_recording`); with
     ``anchor_points`` ((N, 4) ``x_built, y_built, x_map, y_map``, see :mod:`fgloc.mapping.anchor`; built =
-    the frame this build has without them) the graph is solved again with the points as factors."""
+    the frame this build has without them) the graph is solved again with the points as factors.
+    ``exclude_y_below``: the report's trajectory error leaves out GT poses with y below this (m)."""
     mc = cfg.mapping
     fit = None if anchor_points is None else fit_anchor(anchor_points)  # bad points fail before the work
     bev = BevGrid.from_config(cfg.bev)
@@ -165,7 +167,7 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
                                     for c, v in zip(candidates, verifications)]
     result = MapBuild(lanes, prob, acc.obs >= mc.min_observations, grid, tracks, recording, odometry, optimised,
                       submaps, candidates, verifications, closures, graph, anchor_fit=fit)
-    result.report = make_report(result, anchor)
+    result.report = make_report(result, anchor, exclude_y_below)
     return result
 
 
@@ -192,9 +194,9 @@ def solve_with_points(odometry: np.ndarray, recording: np.ndarray, priors, closu
     return poses, graph, fit
 
 
-def trajectory_errors(result: MapBuild, anchor: str) -> list[dict]:
+def trajectory_errors(result: MapBuild, anchor: str, exclude_y_below: float | None = None) -> list[dict]:
     """Per recording with ground truth: ATE of the nodes before and after optimisation (SE(2)-aligned
-    to GT when not anchored at the start)."""
+    to GT when not anchored at the start), without the GT poses at y < ``exclude_y_below`` where given."""
     from ..metrics import associate, ate, error_stats
 
     out = []
@@ -209,14 +211,20 @@ def trajectory_errors(result: MapBuild, anchor: str) -> list[dict]:
             except ValueError as e:
                 row[label] = {"error": str(e)}
                 continue
-            e = ate(a.est, a.gt, align=anchor == "none")
+            keep = np.ones(len(a.gt), bool) if exclude_y_below is None else a.gt[:, 1] >= exclude_y_below
+            if not keep.any():
+                row[label] = {"error": f"no GT pose at y >= {exclude_y_below} m"}
+                continue
+            e = ate(a.est[keep], a.gt[keep], align=anchor == "none")
             row[label] = {"translation_m": error_stats(e["translation"]),
                           "heading_deg": error_stats(np.degrees(e["rotation"]))}
+            if exclude_y_below is not None:
+                row["excluded_gt_y_below"] = {"y_m": exclude_y_below, "poses": int((~keep).sum())}
         out.append(row)
     return out
 
 
-def make_report(result: MapBuild, anchor: str = "start") -> dict:
+def make_report(result: MapBuild, anchor: str = "start", exclude_y_below: float | None = None) -> dict:
     rows = []
     res = iter(result.graph["closure_residuals"])
     for c, v, w in zip(result.candidates, result.verifications, result.graph["closure_gnc_weights"]):
@@ -244,7 +252,7 @@ def make_report(result: MapBuild, anchor: str = "start") -> dict:
             "map": {"resolution": result.grid.resolution, "origin": list(result.grid.origin),
                     "shape": list(result.grid.shape), "paint_px": int((result.lane_map.image > 0).sum()),
                     "observed_px": int(result.observed.sum())},
-            "trajectory_error": trajectory_errors(result, anchor), "closures": rows}
+            "trajectory_error": trajectory_errors(result, anchor, exclude_y_below), "closures": rows}
 
 
 def write_build(result: MapBuild, out: str | Path, cfg: PipelineConfig, sources: list[str]) -> Path:
