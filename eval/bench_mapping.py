@@ -1,7 +1,7 @@
 """Map-building benchmark on simulated laps of the shipped map (issue 8's "done when" figures).
 
     OMP_NUM_THREADS=1 python eval/bench_mapping.py [--laps 3] [--fps 30] [--seed 1] [--data /tmp/fgloc-mapping]
-        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600 [--pf-seeds 3]] [--anchor-points 4] [--gt-closures]
+        [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600 [--pf-seeds 5]] [--anchor-points 4] [--gt-closures]
         [--config eval/mapping_sim.yaml] [--set section.key=value ...]
     OMP_NUM_THREADS=1 python eval/bench_mapping.py --duckietown [--anchor-points 8] [--set section.key=value ...]
 
@@ -204,7 +204,8 @@ def lateral_offsets(built: LaneMap, truth: LaneMap, poses: np.ndarray, span: flo
 def localize(n: int, maps: dict[str, Path], data: Path, fps: float, seed: int, route: str, cfg, out_root: Path,
              pf_seeds: int = 1) -> None:
     """The fresh lap on the true map and on each of ``maps``; with ``pf_seeds`` K > 1 K times per map (particle
-    filter seeds 0..K-1: one run's figures vary by up to 0.7 cm) and the mean of the K runs' RMSEs."""
+    filter seeds 0..K-1: one run's figures vary by up to 0.6 cm after SETTLE_S s, 3 cm whole-run) and the
+    mean of the K runs' RMSEs."""
     from fgloc.pipeline import localize_recording
 
     rec = recording(data / f"fresh-{route}-{fps:g}fps-{seed}", 1.0, fps, seed, route)

@@ -15,16 +15,17 @@ mapping:
 # Straights: a match ambiguous only along parallel lines still pins the laps across the road and in heading
 # (a slide closure, 12 per seed); the recording's ends (3 laps: the end is the start) get one-sided submaps,
 # closed by line continuation where ICP finds too little shared paint (fitness 0.44-0.49). Against neither
-# (seed 1 / 3): node error max 16.2 -> 12.8 / 11.0 -> 10.9 cm, start-anchored paint p95 8.2 -> 8.0 / 10.0 -> 6.3 cm,
-# fresh lap after the first 6 s on the start-anchored map 5.5 -> 3.7 / 7.8 -> 6.1 cm (README table).
+# (seed 1 / 3): start-anchored node error median 10.1 -> 9.0 / 8.3 -> 6.5 cm, max 22.7 -> 18.6 / 19.3 -> 14.9 cm,
+# start-anchored paint p95 8.2 -> 8.0 / 10.0 -> 6.3 cm, fresh lap after the first 6 s on the start-anchored map
+# 5.5 -> 3.7 / 7.8 -> 6.1 cm (PF seed 0).
   slide_closures: true
-# With 8 hand-marked points the closures are weighted across the paint (their error there: 1 cm median, 8 cm
-# along): 8-point map's lateral offset from the true map along a fresh lap 0.76 -> 0.67 cm (seed 1),
-# 0.96 -> 0.64 cm (seed 3), fresh lap after 6 s 1.24 -> 1.14 cm (5 PF seeds). Not in the start-anchored solve:
-# there seed 1's place-bound across errors (-16 cm at lap crossing 1) bend the map (paint p95 8.0 -> 16.0 cm).
-  closure_sigma_across_points: 0.05
   end_keyframes: true
   continuation_radius_m: 4.0
+# With 8 hand-marked points the closures are weighted across the paint (their error there: 1 cm median, 8 cm
+# along): 8-point map's lateral offset from the true map along a fresh lap 0.76 -> 0.67 cm (seed 1),
+# 0.96 -> 0.64 cm (seed 3), fresh lap after 6 s 1.24 -> 1.14 cm (seed 1, 5 PF seeds). Not in the start-anchored
+# solve: there seed 1's place-bound across errors (-16 cm at lap crossing 1) bend the map (paint p95 8.0 -> 16.0 cm).
+  closure_sigma_across_points: 0.05
 # The simulated laps have shadows: divide them out of the lane masks as configs/sim-kart.yaml does (without
 # it the seed-3 laps lose a stretch of paint and the first lap crossing gets no closure).
 lanes:

@@ -413,16 +413,13 @@ def test_cli_anchor_points_reach_the_build(tmp_path, monkeypatch):
 
 def test_paint_across_finds_the_direction_a_registration_cannot_slide():
     from fgloc.mapping.loops import Submap, paint_across
-    x = np.linspace(-5.0, 5.0, 201)
-    lines = np.concatenate([np.column_stack([x, np.full_like(x, y)]) for y in (-1.5, 1.5)])
-    up = np.tile([0.0, 1.0], (len(lines), 1))
-    A = Submap(0, 0, 0.0, np.zeros(3), lines, up, np.ones(4) / 4)
-    B = Submap(1, 0, 9.0, np.zeros(3), lines + [0.3, 0.0], up, np.ones(4) / 4)
+    A, B = straight_submaps(-0.3)  # B's paint 0.3 m along the road from A's
     across, ratio = paint_across(A, B, np.zeros(3), 0.1)
     assert abs(abs(across[1]) - 1.0) < 1e-6 and ratio < 1e-6  # straight: only across is measured
+    x = np.linspace(-5.0, 5.0, 201)
     side = np.column_stack([np.full_like(x, 5.0), x])  # a crossing road: paint both ways
-    C = Submap(0, 0, 0.0, np.zeros(3), np.concatenate([lines, side]),
-               np.concatenate([up, np.tile([1.0, 0.0], (len(side), 1))]), np.ones(4) / 4)
+    C = Submap(0, 0, 0.0, np.zeros(3), np.concatenate([A.points, side]),
+               np.concatenate([A.normals, np.tile([1.0, 0.0], (len(side), 1))]), np.ones(4) / 4)
     assert paint_across(C, C, np.zeros(3), 0.1)[1] > 0.3
 
 
@@ -488,9 +485,9 @@ def test_slide_closure_holds_across_a_straight_and_in_heading_only():
     assert abs(v.relative[1] - 0.2) < 0.02 and abs(v.relative[2]) < np.radians(0.3)
     # a wrong lane (the match 3 m across: one line on the other) is no slide: the across rival is checked
     from fgloc.mapping.loops import coarse_search
-    _, score, rival = coarse_search(A.points, B.points, guess, 2.0, base, across=np.array([0.0, 1.0]))
-    _, _, rival_any = coarse_search(A.points, B.points, guess, 2.0, base)
-    assert score / rival > base.min_peak_ratio > score / rival_any
+    match = coarse_search(A.points, B.points, guess, 2.0, base)
+    rival, rival_any = match.rival(base.peak_exclusion_m, np.array([0.0, 1.0])), match.rival(base.peak_exclusion_m)
+    assert match.score / rival > base.min_peak_ratio > match.score / rival_any
 
 
 def test_slide_closure_noise_and_residual_ignore_the_along_direction():
@@ -581,7 +578,7 @@ def test_duckietown_build_closes_its_loop_by_line_continuation():
     from fgloc.formats.camera import read_camera
     from fgloc.formats.recording import read_recording
     from fgloc.mapping import track_recording
-    from fgloc.metrics import associate
+    from fgloc.mapping.build import make_report
 
     root = data_path("duckietown-autobot04")
     repo = Path(__file__).resolve().parents[1]
@@ -594,11 +591,8 @@ def test_duckietown_build_closes_its_loop_by_line_continuation():
             if result.submaps[c.a].end and result.submaps[c.b].end and not c.planted]
     assert any(v.accepted and v.slides for _, v in ends), [v.reason for _, v in ends]
 
-    def median_error(poses):
-        a = associate(Trajectory(track.t, poses), rec.groundtruth)
-        keep = a.gt[:, 1] >= 0
-        return float(np.median(np.linalg.norm(a.est[keep, :2] - a.gt[keep, :2], axis=1)))
-    before, after = median_error(result.odometry), median_error(result.optimised)
+    e = make_report(result, exclude_y_below=0.0)["trajectory_error"][0]
+    before, after = e["before"]["translation_m"]["median"], e["after"]["translation_m"]["median"]
     assert after < before - 0.05, (before, after)  # measured 0.297 -> 0.207 m
 
 

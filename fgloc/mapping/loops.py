@@ -104,13 +104,10 @@ def build_submaps(poses: np.ndarray, recording: np.ndarray, masks, seen, bev: Be
     for r in np.unique(recording):
         idx = np.flatnonzero(recording == r)
         s = path_length(poses[idx])
-        targets = list(np.arange(half, s[-1] - half + 1e-9, cfg.keyframe_spacing_m))
-        if cfg.end_keyframes:  # one-sided submaps at the recording's ends
-            targets = [0.0] + targets + [s[-1]]
-        for target in targets:
-            keys.append((r, idx, s, min(int(np.searchsorted(s, target)), len(s) - 1)))
-        if cfg.end_keyframes:
-            keys[-1] = (r, idx, s, len(s) - 1)
+        ks = [int(np.searchsorted(s, t)) for t in np.arange(half, s[-1] - half + 1e-9, cfg.keyframe_spacing_m)]
+        if cfg.end_keyframes:  # one-sided submaps at the recording's first and last node
+            ks = [0] + ks + [len(s) - 1]
+        keys += [(r, idx, s, k) for k in ks]
     for r, idx, s, k in tqdm(keys, desc="submaps", unit="keyframe", disable=not progress):
         near = np.flatnonzero(np.abs(s - s[k]) <= half)
         acc = LaneAccumulator(grid, bev)
@@ -158,12 +155,34 @@ def _search_range(cand: Candidate, cfg) -> float:
     return min(cfg.max_correction_m + frac, cfg.gate_radius_m)
 
 
-def coarse_search(target: np.ndarray, source: np.ndarray, guess: np.ndarray, search_m: float, cfg,
-                  across: np.ndarray | None = None) -> tuple[np.ndarray, float, float]:
+@dataclass
+class CoarseMatch:
+    """The coarse search's best pose and score, with its score volume over (heading, row shift, column
+    shift) to compare the best peak against its rivals."""
+
+    pose: np.ndarray         # (3,) best pose of the source in the target's frame
+    score: float
+    scores: np.ndarray       # (headings, 2n+1, 2n+1)
+    peak: tuple[int, int]    # (row, column) shift of the best peak, raster px
+    resolution: float        # raster m/px
+
+    def rival(self, exclusion_m: float, across: np.ndarray | None = None) -> float:
+        """Best score of any pose farther than ``exclusion_m`` from the best one (with ``across``, a unit
+        vector in the target's frame: farther than that in that direction only); 0 where there is none."""
+        n = self.scores.shape[1] // 2
+        rr, cc = np.meshgrid(np.arange(2 * n + 1) - n - self.peak[0], np.arange(2 * n + 1) - n - self.peak[1],
+                             indexing="ij")
+        if across is None:
+            far = np.hypot(rr, cc) * self.resolution > exclusion_m
+        else:  # shifts in metres: x = col, y = -row
+            far = np.abs(cc * across[0] - rr * across[1]) * self.resolution > exclusion_m
+        return float(self.scores[:, far].max()) if far.any() else 0.0
+
+
+def coarse_search(target: np.ndarray, source: np.ndarray, guess: np.ndarray, search_m: float, cfg
+                  ) -> CoarseMatch:
     """Best pose of ``source`` points in ``target``'s frame near ``guess``: headings guess +- search_yaw_deg,
-    all translations within ``search_m`` by FFT cross-correlation of rasters at ``coarse_resolution``.
-    Returns (pose, best score, best score of any pose farther than ``peak_exclusion_m`` from it; with
-    ``across``, a unit vector in target's frame: farther than that in that direction only)."""
+    all translations within ``search_m`` by FFT cross-correlation of rasters at ``coarse_resolution``."""
     res = cfg.coarse_resolution
     lo = target.min(axis=0) - search_m - 1.0
     hi = target.max(axis=0) + search_m + 1.0
@@ -190,14 +209,8 @@ def coarse_search(target: np.ndarray, source: np.ndarray, guess: np.ndarray, sea
     S = np.stack(best)  # (yaw, d_row, d_col)
     k, i, j = np.unravel_index(int(np.argmax(S)), S.shape)
     d_row, d_col = i - n_shift, j - n_shift
-    rr, cc = np.meshgrid(np.arange(S.shape[1]) - n_shift, np.arange(S.shape[2]) - n_shift, indexing="ij")
-    if across is None:
-        far = np.hypot(rr - d_row, cc - d_col) * res > cfg.peak_exclusion_m
-    else:  # shifts in metres: x = col, y = -row
-        far = np.abs((cc - d_col) * across[0] - (rr - d_row) * across[1]) * res > cfg.peak_exclusion_m
-    rival = float(S[:, far].max()) if far.any() else 0.0
     pose = np.array([guess[0] + d_col * res, guess[1] - d_row * res, wrap_angle(yaws[k])])
-    return pose, float(S[k, i, j]), rival
+    return CoarseMatch(pose, float(S[k, i, j]), S, (int(d_row), int(d_col)), res)
 
 
 def _cloud(points: np.ndarray, normals: np.ndarray | None = None):
@@ -272,17 +285,19 @@ def verify(submaps: list[Submap], cand: Candidate, cfg) -> Verification:
     if len(A.points) < 50 or len(B.points) < 50:
         return Verification(False, cand.guess, 0.0, np.inf, 0.0, 0.0, 0.0, "too little paint")
     search = _search_range(cand, cfg)
-    coarse, score, rival = coarse_search(A.points, B.points, cand.guess, search, cfg)
-    ratio = score / max(rival, 1e-9)
+    match = coarse_search(A.points, B.points, cand.guess, search, cfg)
+    coarse = match.pose
+    ratio = match.score / max(match.rival(cfg.peak_exclusion_m), 1e-9)
     d = cfg.icp_max_distance
     pose, fitness, rmse = icp(A.points, A.normals, B.points, coarse, cfg.icp_method, (4 * d, 2 * d, d))
     full = pose
     pose = refine(A, B, pose, cfg)
     corr = between(cand.guess, pose)
     moved = between(coarse, pose)
+    unique = (ratio >= cfg.min_peak_ratio, f"peak ratio {ratio:.2f} < {cfg.min_peak_ratio} (ambiguous)")
     checks = [(fitness >= cfg.min_fitness, f"fitness {fitness:.2f} < {cfg.min_fitness}"),
               (rmse <= cfg.max_rmse, f"rmse {rmse:.3f} m > {cfg.max_rmse}"),
-              (ratio >= cfg.min_peak_ratio, f"peak ratio {ratio:.2f} < {cfg.min_peak_ratio} (ambiguous)"),
+              unique,
               (np.hypot(*corr[:2]) <= search, f"correction {np.hypot(*corr[:2]):.2f} m > {search:.2f} m"),
               (np.hypot(*moved[:2]) <= 4 * cfg.coarse_resolution + cfg.icp_max_distance,
                f"ICP left the coarse peak by {np.hypot(*moved[:2]):.2f} m"),
@@ -290,11 +305,10 @@ def verify(submaps: list[Submap], cand: Candidate, cfg) -> Verification:
                f"local refinement moved {np.hypot(*between(full, pose)[:2]):.2f} m")]
     failed = [msg for ok, msg in checks if not ok]
     reason, slides, across = (failed[0] if failed else "ok"), False, None
-    if failed == [checks[2][1]] and cfg.slide_closures:  # ambiguous only: is it a slide along parallel lines?
+    if failed == [unique[1]] and cfg.slide_closures:  # ambiguous only: is it a slide along parallel lines?
         across, parallel = paint_across(A, B, pose, cfg.icp_max_distance)
         if parallel <= cfg.slide_max_ratio:  # then the rivals that count are those off across the lines
-            _, score, rival = coarse_search(A.points, B.points, cand.guess, search, cfg, across=across)
-            ratio = score / max(rival, 1e-9)
+            ratio = match.score / max(match.rival(cfg.peak_exclusion_m, across), 1e-9)
             slides = ratio >= cfg.min_peak_ratio
             reason = "ok" if slides else f"slide: peak ratio across the paint {ratio:.2f} < {cfg.min_peak_ratio}"
     if reason != "ok" and A.end and B.end and cfg.continuation_radius_m > 0:
@@ -379,6 +393,7 @@ def planted_candidate(submaps: list[Submap], min_distance_m: float) -> Candidate
 
 __all__ = [
     "Candidate",
+    "CoarseMatch",
     "Submap",
     "Verification",
     "build_submaps",
