@@ -148,6 +148,7 @@ mapping:
   paint_threshold: 0.4  # lanes.png = 255 where P(paint) >= this
   odometry_sigma_xy_per_m: 0.02  # pose-graph odometry std per metre travelled, m/m
   odometry_sigma_yaw_per_m: 0.004  # pose-graph odometry yaw std per metre, rad/m
+  odometry_bridge_sigma: [0.5, 0.5]  # pose-graph odometry std added per second of a step the VO could not measure and bridged at constant velocity (m/s, rad/s: how far speed and yaw rate may change meanwhile); so a closure's correction goes where the odometry guessed (0 = a guess counts as measured)
   odometry_sigma_floor: [0.005, 0.002]  # pose-graph odometry std floor per node step (m, rad)
   keyframe_spacing_m: 4.0  # a keyframe submap every this many metres travelled
   end_keyframes: false  # also a keyframe at each recording's first and last node, its submap one-sided (a run that nearly closes its loop meets its start only there)

@@ -3,7 +3,7 @@
     OMP_NUM_THREADS=1 python eval/bench_mapping.py [--laps 3] [--fps 30] [--seed 1] [--data /tmp/fgloc-mapping]
         [--keep /tmp/fgloc-mapping/built] [--compare-icp] [--localize 600 [--pf-seeds 5]] [--anchor-points 4] [--gt-closures]
         [--config eval/mapping_sim.yaml] [--set section.key=value ...]
-    OMP_NUM_THREADS=1 python eval/bench_mapping.py --duckietown [--anchor-points 8] [--set section.key=value ...]
+    OMP_NUM_THREADS=1 python eval/bench_mapping.py --duckietown [--anchor-points 8] [--reference ISAM2.tum] [--set section.key=value ...]
 
 Renders ``--laps`` laps of ``maps/rdw-practice`` (route lap-left, realistic preset) into ``--data`` once and
 reuses them. Prints how the VO's relative-pose error grows with node distance (the evidence for the
@@ -42,7 +42,7 @@ from fgloc.bev import BevGrid
 from fgloc.config import load_config
 from fgloc.formats.maps import LaneMap, read_map, write_map
 from fgloc.formats.recording import read_recording
-from fgloc.formats.trajectory import Trajectory
+from fgloc.formats.trajectory import Trajectory, read_tum
 from fgloc.geometry import between, compose
 from fgloc.mapping import (
     accumulate,
@@ -57,7 +57,7 @@ from fgloc.mapping.accumulate import lane_map_from_probability, within_range
 from fgloc.mapping.build import map_grid_for, solve_with_points
 from fgloc.mapping.loops import verify
 from fgloc.mapping.posegraph import Closure, optimise
-from fgloc.metrics import align_se2, associate, interpolate_poses
+from fgloc.metrics import align_se2, associate, interpolate_poses, vehicle_frame_errors
 
 REPO = Path(__file__).resolve().parents[1]
 MAP = REPO / "maps" / "rdw-practice"
@@ -261,9 +261,12 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--duckietown", action="store_true",
                     help="only the real Duckietown run (eval/mapping_duckietown.yaml + --set)")
+    ap.add_argument("--reference", type=Path, default=None,
+                    help="with --duckietown: also the graph nodes' error against this TUM trajectory (e.g. `fgloc "
+                    "localize` with iSAM2 on the town map, which follows the lane where the watchtower GT does not)")
     args = ap.parse_args()
     if args.duckietown:
-        duckietown(args.cache, args.set, args.anchor_points)
+        duckietown(args.cache, args.set, args.anchor_points, args.reference)
         return
     cfg = load_config(args.config, [f"mapping.frame_step={max(1, round(args.fps / 10))}", *args.set])
     rec = recording(args.data / f"{args.route}-{args.laps:g}laps-{args.fps:g}fps-{args.seed}", args.laps, args.fps,
@@ -351,12 +354,14 @@ def main() -> None:
                  args.keep.parent, args.pf_seeds)
 
 
-def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int = 0) -> dict | None:
+def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int = 0,
+               reference: Path | None = None) -> dict | None:
     """The real Duckietown run: build with eval/mapping_duckietown.yaml and the calibrated camera; trajectory
     error vs GT before / after closure (GT with y < 0 excluded: watchtower error, see the data README) and
     the built paint's distance to the town map's paint. ``anchor_points`` N: also the build anchored by N
     nodes spread along the run (GT y >= 0), their built position paired with their GT position. Returns the
-    figures (eval/realdata.py tabulates them), None without the data."""
+    figures (eval/realdata.py tabulates them), None without the data. ``reference``: a TUM trajectory the
+    nodes before / after closure are also scored against (vehicle frame; no y exclusion)."""
     data = Path(os.environ.get("FGLOC_DATA", REPO.parent / "shared" / "data")) / "duckietown-autobot04"
     if not data.is_dir():
         print(f"{data} is absent: no Duckietown figures")
@@ -398,6 +403,16 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
 
     out = {"proposed": r["proposed"], "accepted": r["accepted"],
            "before": trajectory_line("before", result.odometry), "after": trajectory_line("after", result.optimised)}
+    if reference is not None:
+        ref = read_tum(reference)
+        for label, poses in (("before", result.odometry), ("after", result.optimised)):
+            g, ok = interpolate_poses(ref.t, ref.poses, track.t)
+            v = vehicle_frame_errors(poses[ok], g[ok])
+            d = np.hypot(v[:, 0], v[:, 1])
+            print(f"  node error vs {reference.name} {label:<6}: median {100 * np.median(d):.1f} cm, p95 "
+                  f"{100 * np.percentile(d, 95):.1f} cm, lateral MAE {100 * np.abs(v[:, 1]).mean():.1f} cm, heading "
+                  f"MAE {np.degrees(np.abs(v[:, 2]).mean()):.1f} deg ({ok.sum()} nodes)")
+            out[f"reference_{label}"] = {"median_m": float(np.median(d)), "lateral_mae_m": float(np.abs(v[:, 1]).mean())}
     truth = read_map(data / "map")
     out["paint"] = chamfer_line("built map (start-pose frame)", result.lane_map, result.observed, truth)
     if anchor_points:

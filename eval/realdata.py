@@ -168,27 +168,37 @@ def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None =
     return rows
 
 
-def mapping_lines(m: dict) -> list[str]:
-    """The Duckietown map-building section (figures of ``bench_mapping.duckietown``)."""
+MAPPING_RUNS = [("as configured", []), ("VO seed 1", ["odometry.seed=1"]), ("VO seed 2", ["odometry.seed=2"]),
+                ("bridged steps as measured", ["mapping.odometry_bridge_sigma=[0,0]"])]
+
+
+def mapping_lines(runs: list[tuple[str, dict]]) -> list[str]:
+    """The Duckietown map-building section: (label, figures of ``bench_mapping.duckietown``) per run."""
     cm = lambda x: f"{100 * x:.1f}"  # noqa: E731
-    b, a, p = m["before"], m["after"], m["paint"]
+    rows = []
+    for label, m in runs:
+        b, a, p = m["before"], m["after"], m["paint"]
+        rows.append(f"| {label} | {m['accepted']} / {m['proposed']} | {cm(b['median_m'])} / {cm(b['p95_m'])} / "
+                    f"{cm(b['max_m'])} | {cm(a['median_m'])} / {cm(a['p95_m'])} / {cm(a['max_m'])} | "
+                    f"{cm(p['both_median_m'])} / {cm(p['both_p95_m'])} | {cm(m['paint_gt_poses']['both_median_m'])} / "
+                    f"{cm(m['paint_gt_poses']['both_p95_m'])} | "
+                    f"{'yes' if m['accepted'] > 0 and p['both_median_m'] < 0.03 else 'no'} |")
     return ["## Duckietown autobot04: map building with loop closure", "",
             ("`fgloc build-map` (`eval/mapping_duckietown.yaml`, the calibrated camera, anchored at the start pose; "
              "`eval/bench_mapping.py --duckietown` prints the same). The run stops 0.4-0.5 m short of its start: "
              "its ends are closed by line continuation (README, map building). Trajectory error of the graph nodes "
              "against GT (y >= 0), paint: chamfer distance between the built and the town map's paint. Target "
-             "(issue 11): paint median < 3 cm with the loop closed."), "",
-            "| closures accepted / proposed | trajectory error before closure: median / p95 / max cm | after | "
-            "paint median / p95 cm | paint on GT poses (masks + BEV only) | target met |", "|---|---|---|---|---|---|",
-            f"| {m['accepted']} / {m['proposed']} | {cm(b['median_m'])} / {cm(b['p95_m'])} / {cm(b['max_m'])} | "
-            f"{cm(a['median_m'])} / {cm(a['p95_m'])} / {cm(a['max_m'])} | {cm(p['both_median_m'])} / "
-            f"{cm(p['both_p95_m'])} | {cm(m['paint_gt_poses']['both_median_m'])} / "
-            f"{cm(m['paint_gt_poses']['both_p95_m'])} | "
-            f"{'yes' if m['accepted'] > 0 and p['both_median_m'] < 0.03 else 'no'} |", ""]
+             "(issue 11): paint median < 3 cm with the loop closed. Runs: as configured (VO RANSAC seed 0), VO seeds "
+             "1 and 2 (`--set odometry.seed=N`: how far one run stands for the method), and the configured run with "
+             "the steps the VO bridged at constant velocity weighted as if measured (`mapping.odometry_bridge_sigma` "
+             "0: the closure's correction is then spread over the whole loop instead of the guessed steps)."), "",
+            "| run | closures accepted / proposed | trajectory error before closure: median / p95 / max cm | after | "
+            "paint median / p95 cm | paint on GT poses (masks + BEV only) | target met |", "|---|---|---|---|---|---|---|",
+            *rows, ""]
 
 
 def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str], diag: dict | None = None,
-                 mapping: dict | None = None) -> Path:
+                 mapping: list[tuple[str, dict]] | None = None) -> Path:
     heads = ["recording", "back end", "frames scored / with GT", "lateral MAE m", "heading MAE rad",
              "longitudinal RMSE m", "ATE RMSE m", "max error m", "RPE %", "frames/s", "issue-11 targets met"]
     md = ["# Real data results", "",
@@ -306,7 +316,8 @@ def main() -> None:
             "rows": diagnostic_rows([r for r in results if r["job"] == "duckietown"], rec.groundtruth,
                                     duck["clock_offset_s"], check)}
     print(json.dumps({k: v for k, v in diag.items() if k != "rows"}, indent=1))
-    mapping = _tool("bench_mapping", "eval").duckietown(None)
+    bench = _tool("bench_mapping", "eval")
+    mapping = [(label, bench.duckietown(None, overrides)) for label, overrides in MAPPING_RUNS]
     print(f"wrote {write_readme(results, drift_rows, names, diag, mapping)}")
 
 

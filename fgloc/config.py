@@ -264,6 +264,10 @@ class MappingConfig(Section):
     paint_threshold: float = Field(0.4, gt=0, lt=1, description="lanes.png = 255 where P(paint) >= this")
     odometry_sigma_xy_per_m: float = Field(0.02, gt=0, description="pose-graph odometry std per metre travelled, m/m")
     odometry_sigma_yaw_per_m: float = Field(0.004, gt=0, description="pose-graph odometry yaw std per metre, rad/m")
+    odometry_bridge_sigma: tuple[float, float] = Field(
+        (0.5, 0.5), description="pose-graph odometry std added per second of a step the VO could not measure and "
+        "bridged at constant velocity (m/s, rad/s: how far speed and yaw rate may change meanwhile); so a closure's "
+        "correction goes where the odometry guessed (0 = a guess counts as measured)")
     odometry_sigma_floor: tuple[float, float] = Field(
         (0.005, 0.002), description="pose-graph odometry std floor per node step (m, rad)")
     keyframe_spacing_m: float = Field(4.0, gt=0, description="a keyframe submap every this many metres travelled")

@@ -448,8 +448,9 @@ def dead_reckon(recording, cfg, max_frames: int | None = None, progress: bool = 
     """Chain VO steps over a recording from its start pose (``cfg``: :class:`PipelineConfig`).
 
     Returns ``(Trajectory with covariances, summary dict)``. Frames without a usable step carry the
-    last motion forward (constant velocity) with twice its standard deviation; the next good step is
-    composed onto its own reference frame's pose. With ``odometry.wheel_fusion`` and an odometry.csv,
+    last motion forward (constant velocity) with twice its standard deviation, a guess that
+    ``summary["bridged_frames"]`` lists (frame indices); the next good step is composed onto its own
+    reference frame's pose. With ``odometry.wheel_fusion`` and an odometry.csv,
     wheel motion is fused into each step, and used alone where VO failed.
     """
     from tqdm import tqdm
@@ -465,7 +466,7 @@ def dead_reckon(recording, cfg, max_frames: int | None = None, progress: bool = 
         log.warning("odometry.wheel_fusion is set but %s has no odometry.csv: VO only", recording.root)
     pose = np.zeros(3) if recording.start_pose is None else np.asarray(recording.start_pose, float)
     cov = np.zeros((3, 3)) if recording.start_sigma is None else np.diag(np.asarray(recording.start_sigma) ** 2)
-    ts, poses, covs = [], [], []
+    ts, poses, covs, bridged = [], [], [], []
     status: dict[str, int] = {}
     inliers, vo_wall, vo_cpu, last = [], 0.0, 0.0, None  # last = (rate, rate cov per s^2) of the last motion
     n = len(recording) if max_frames is None else min(max_frames, len(recording))
@@ -491,8 +492,10 @@ def dead_reckon(recording, cfg, max_frames: int | None = None, progress: bool = 
                 delta, dcov = np.zeros(3), np.zeros((3, 3))
             elif delta is None and last is not None:  # bridge: constant velocity, doubled std
                 delta, dcov = last[0] * step.dt, 4.0 * last[1] * step.dt ** 2
+                bridged.append(frame.index)
             elif delta is None:
                 delta, dcov = np.zeros(3), np.zeros((3, 3))
+                bridged.append(frame.index)
             elif step.dt > 0:
                 last = (delta / step.dt, dcov / step.dt ** 2)
             pose, cov = compose_with_cov(ref_pose, ref_cov, delta, dcov)
@@ -503,6 +506,7 @@ def dead_reckon(recording, cfg, max_frames: int | None = None, progress: bool = 
     n_steps = max(len(ts) - 1, 1)
     summary = {"frames": len(ts), "skipped_frames": len(recording.skipped), "frontend": oc.frontend,
                "steps_by_status": status, "failed_steps": sum(v for k, v in status.items() if k not in ("ok", "still")),
+               "bridged_frames": bridged,
                "mean_inliers": float(np.mean(inliers)) if inliers else 0.0,
                "vo_ms_per_frame": 1000.0 * vo_wall / n_steps, "vo_cpu_ms_per_frame": 1000.0 * vo_cpu / n_steps,
                "path_length_m": traj.path_length(), "wheel_fusion": wheel is not None}

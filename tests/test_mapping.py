@@ -29,7 +29,7 @@ from fgloc.mapping import (
 )
 from fgloc.mapping.accumulate import observed_region, within_range
 from fgloc.mapping.loops import Candidate, path_length, verify
-from fgloc.mapping.posegraph import Closure, optimise
+from fgloc.mapping.posegraph import Closure, odometry_sigmas, optimise
 
 BEV = BevGrid()  # the default 300 x 300 kart BEV, 0.02 m/px
 
@@ -200,6 +200,32 @@ def test_pose_graph_closure_removes_drift_and_ignores_a_false_closure():
     cauchy = cfg.model_copy(update={"robust_kernel": "cauchy"})
     opt_c, _ = optimise(odo, rec, prior, good, cauchy)
     assert np.hypot(*(opt_c[-1, :2] - true[-1, :2])) > 0.5 * end_before
+
+
+def test_bridged_odometry_step_takes_the_closure_correction():
+    """One step of a square loop is a VO bridge that got the turn 0.2 rad wrong (all else exact). Told which
+    step was guessed (``bridged``, s), the graph puts the closure's correction there and the loop comes out
+    true; treated as measured, the correction is spread over every step and the map stays bent."""
+    cfg = load_config(None, ["mapping.odometry_bridge_sigma=[0.1,1.0]"]).mapping
+    assert np.allclose(odometry_sigmas(np.array([0.3, 0.4, 0.0]), cfg, 0.5) ** 2,
+                       odometry_sigmas(np.array([0.3, 0.4, 0.0]), cfg) ** 2 + np.array([0.05, 0.05, 0.5]) ** 2)
+    true = square_chain()
+    k = 30  # the step into node k+1 was guessed
+    odo = [true[0]]
+    for i in range(1, len(true)):
+        d = between(true[i - 1], true[i]) + (np.array([0.0, 0.0, 0.2]) if i == k + 1 else 0.0)
+        odo.append(compose(odo[-1], d))
+    odo, rec = np.array(odo), np.zeros(len(true), int)
+    prior = [(0, true[0], np.diag([1e-6, 1e-6, 1e-8]))]
+    closure = [Closure(0, len(true) - 1, between(true[0], true[-1]))]
+    bridged = np.zeros(len(true))
+    bridged[k + 1] = 0.2
+    err = {}
+    for label, b in (("flagged", bridged), ("unflagged", None)):
+        opt, _ = optimise(odo, rec, prior, closure, cfg, bridged=b)
+        err[label] = float(np.max(np.hypot(*(opt[:, :2] - true[:, :2]).T)))
+    assert err["flagged"] < 0.05, err                  # measured 1.3 cm
+    assert err["unflagged"] > 10 * err["flagged"], err  # measured 0.86 m
 
 
 def test_odometry_error_growth_tells_jitter_from_a_random_walk():
@@ -569,7 +595,9 @@ def test_points_solve_weights_closures_across_by_its_own_sigma(monkeypatch):
 def test_duckietown_build_closes_its_loop_by_line_continuation():
     """Real data: the whole Duckietown run built with eval/mapping_duckietown.yaml (start-pose anchored). Its
     end stops 0.4-0.5 m short of its start; the end pair is accepted as a slide closure by line continuation,
-    and the trajectory error against GT (y >= 0) drops (measured median 29.7 -> 20.7 cm)."""
+    the trajectory error against GT (y >= 0) drops (measured median 29.7 -> 20.3 cm), and the built paint lies
+    a median 2.9 cm from the town map's (issue 11: under 3 cm), the closure fully weighted: the steps the VO
+    bridged take its correction (with them weighted as measured: 4.7 cm, GNC weight 0.44)."""
     import dataclasses
     from pathlib import Path
 
@@ -593,7 +621,10 @@ def test_duckietown_build_closes_its_loop_by_line_continuation():
 
     e = make_report(result, exclude_y_below=0.0)["trajectory_error"][0]
     before, after = e["before"]["translation_m"]["median"], e["after"]["translation_m"]["median"]
-    assert after < before - 0.05, (before, after)  # measured 0.297 -> 0.207 m
+    assert after < before - 0.05, (before, after)  # measured 0.297 -> 0.203 m
+    assert min(w for w in result.graph["closure_gnc_weights"] if w is not None) > 0.9  # measured 1.0
+    paint = chamfer_summary(paint_distances(result.lane_map, read_map(root / "map"), result.observed))
+    assert paint["both_median_m"] < 0.035, paint  # measured 0.029
 
 
 def test_report_scores_the_trajectory_without_gt_below_a_y(built):

@@ -386,6 +386,28 @@ def test_simulated_straight_turn_and_stop_recovered(sim_oval):
     assert np.hypot(end[0], end[1]) < 0.03 and abs(end[2]) < np.radians(0.2), end
 
 
+def test_dead_reckoning_lists_the_frames_it_bridged(sim_oval, tmp_path):
+    """Two black frames in the oval clip: VO cannot measure them, the chain carries the motion over them
+    at constant velocity, and the summary names exactly those two frames (the mapping graph gives such
+    guessed steps their own uncertainty, mapping.odometry_bridge_sigma)."""
+    import shutil
+
+    from fgloc.config import PipelineConfig
+    from fgloc.formats.recording import read_recording
+    from fgloc.odometry import dead_reckon
+    root = tmp_path / "rec"
+    shutil.copytree(sim_oval, root)
+    shutil.copytree(sim_oval.parent / "map", tmp_path / "map")  # recording.yaml: map: ../map/map.yaml
+    for i in (50, 51):
+        f = root / "frames" / f"{i:06d}.jpg"
+        cv2.imwrite(str(f), np.zeros_like(cv2.imread(str(f))))
+    traj, summary = dead_reckon(read_recording(root), PipelineConfig(), progress=False)
+    assert summary["bridged_frames"] == [50, 51]
+    assert summary["failed_steps"] == 2
+    _, clean = dead_reckon(read_recording(sim_oval), PipelineConfig(), max_frames=60, progress=False)
+    assert clean["bridged_frames"] == []
+
+
 @pytest.mark.parametrize("error_deg", [0.0, 1.5, -2.0])
 def test_keyframe_pitch_measures_a_mounting_error(texture, error_deg):
     """Both frames seen by a camera pitched ``error_deg`` more than its model (a bump moved it), the

@@ -53,6 +53,7 @@ class Track:
     prior: tuple[np.ndarray, np.ndarray]  # start pose and its covariance
     groundtruth: Trajectory | None
     vo_summary: dict
+    bridged_s: np.ndarray | None = None  # (N,) s of the odometry step into each node the VO bridged (a guess)
 
 
 @dataclass
@@ -100,14 +101,19 @@ def track_recording(rec: Recording, cfg: PipelineConfig, anchor: str = "start", 
     ts, keep = [], []
     n = len(rec) if max_frames is None else min(max_frames, len(rec))
     by_t = {float(t): i for i, t in enumerate(traj.t)}
+    bridged = np.zeros(len(traj.t))  # per VO frame: the time its step was guessed (constant velocity)
+    i = np.searchsorted(traj.t, rec.timestamps[np.asarray(summary["bridged_frames"], int)])  # frame -> VO sample
+    i = i[i > 0]
+    bridged[i] = traj.t[i] - traj.t[i - 1]
     for frame in tqdm(rec.frames(0, n), total=n, desc=f"masks {rec.name}", unit="frame", disable=not progress):
         if frame.index % mc.frame_step or frame.t not in by_t:
             continue
         masks.append(lanes.mask(warper.warp(frame.image), warper.valid))
         ts.append(frame.t)
         keep.append(by_t[frame.t])
+    cum = np.cumsum(bridged)[keep]  # bridged time between consecutive nodes
     return Track(rec.name, np.array(ts), poses[keep], masks, observed_region(warper.valid, grid.shape, mc.valid_erode_px),
-                 prior, rec.groundtruth, summary)
+                 prior, rec.groundtruth, summary, np.diff(cum, prepend=cum[:1]))
 
 
 def map_grid_for(poses: np.ndarray, bev: BevGrid, resolution: float, margin: float) -> MapGrid:
@@ -128,6 +134,7 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
     bev = BevGrid.from_config(cfg.bev)
     recording = np.concatenate([np.full(len(tr.t), i) for i, tr in enumerate(tracks)])
     odometry = np.concatenate([tr.odometry for tr in tracks])
+    bridged = np.concatenate([np.zeros(len(tr.t)) if tr.bridged_s is None else tr.bridged_s for tr in tracks])
     masks = PackedMasks(bev.shape)
     for tr in tracks:
         masks.extend(tr.masks)
@@ -151,10 +158,10 @@ def build_map(tracks: list[Track], cfg: PipelineConfig, anchor: str = "start", p
         if anchor == "none" and i > 0:  # placed by the closures, not by a shared origin
             cov = wide_prior(mc)
         priors.append((int(starts[i]), pose, cov))
-    optimised, graph = optimise(odometry, recording, priors, closures, mc)
+    optimised, graph = optimise(odometry, recording, priors, closures, mc, bridged=bridged)
     if fit is not None:
         optimised, graph, fit = solve_with_points(odometry, recording, priors, closures, mc, anchor_points, optimised,
-                                                  fit)
+                                                  fit, bridged)
     graph["closure_residuals"] = closure_residuals(optimised, closures).tolist()
     gnc = iter(graph.pop("gnc_weights"))
 
@@ -177,19 +184,20 @@ def wide_prior(mc) -> np.ndarray:
 
 
 def solve_with_points(odometry: np.ndarray, recording: np.ndarray, priors, closures: list[Closure], mc,
-                      points: np.ndarray, optimised: np.ndarray, fit: AnchorFit | None = None
-                      ) -> tuple[np.ndarray, dict, AnchorFit]:
+                      points: np.ndarray, optimised: np.ndarray, fit: AnchorFit | None = None,
+                      bridged: np.ndarray | None = None) -> tuple[np.ndarray, dict, AnchorFit]:
     """The graph solved again with the anchor ``points`` ((N, 4), built frame = ``optimised``) as factors,
     every start prior wide (the points place the map; closures weighted across the paint by
     ``closure_sigma_across_points`` where set), from ``optimised`` moved by their rigid fit
-    (``fit``: :func:`fit_anchor` of the points, computed when not given). Returns (poses, graph stats, the
+    (``fit``: :func:`fit_anchor` of the points, computed when not given); ``bridged``: as for
+    :func:`~fgloc.mapping.posegraph.optimise`. Returns (poses, graph stats, the
     fit with the points' residuals after the solve and their nodes)."""
     fit = fit if fit is not None else fit_anchor(points)
     if mc.closure_sigma_across_points is not None:
         mc = mc.model_copy(update={"closure_sigma_across": mc.closure_sigma_across_points})
     anchors = point_anchors(points, optimised)
     poses, graph = optimise(odometry, recording, [(k, pose, wide_prior(mc)) for k, pose, _ in priors], closures,
-                            mc, anchors=anchors, start=fit.apply(optimised))
+                            mc, anchors=anchors, start=fit.apply(optimised), bridged=bridged)
     fit.after, fit.nodes = point_residuals(anchors, poses), [a.node for a in anchors]
     return poses, graph, fit
 
@@ -243,6 +251,7 @@ def make_report(result: MapBuild, anchor: str = "start", exclude_y_below: float 
     real = [r for r in rows if not r["planted"]]
     planted = [r for r in rows if r["planted"]]
     return {"recordings": [tr.name for tr in result.tracks], "anchor": anchor,
+            "vo_bridged_s": [None if tr.bridged_s is None else float(tr.bridged_s.sum()) for tr in result.tracks],
             "anchor_points": None if result.anchor_fit is None else result.anchor_fit.report(),
             "nodes": len(result.recording),
             "submaps": len(result.submaps), "proposed": len(real), "accepted": sum(r["accepted"] for r in real),

@@ -5,7 +5,9 @@ one index space). Factors, all built in :func:`build_graph`:
 
 - ``PriorFactorPose2(X(first of each recording))`` - its start prior (Gaussian);
 - ``BetweenFactorPose2(X(k), X(k+1))`` - the odometry motion between consecutive nodes of one
-  recording, std ``odometry_sigma_*_per_m`` x the distance moved (floored), Gaussian;
+  recording, std ``odometry_sigma_*_per_m`` x the distance moved (floored), plus
+  ``odometry_bridge_sigma`` x the time of it the VO could not measure and guessed (a step bridged at
+  constant velocity: where the odometry is a guess, a closure's correction goes there), Gaussian;
 - ``BetweenFactorPose2(X(k), A(i))`` + ``PoseTranslationPrior2D(A(i))`` - each hand-marked anchor point
   (:class:`PointAnchor`): the point, fixed in node k's frame, must land on its chosen-frame position, std
   ``anchor_point_sigma_m``, Gaussian (:func:`add_point_anchors`);
@@ -65,11 +67,14 @@ def add_point_anchors(g: gtsam.NonlinearFactorGraph, init: gtsam.Values | None, 
             init.insert(A(i), init.atPose2(X(a.node)).compose(at))
 
 
-def odometry_sigmas(delta: np.ndarray, cfg) -> np.ndarray:
-    """(3,) std of one odometry edge moving ``delta`` (x m, y m, yaw rad), ``cfg``: MappingConfig."""
+def odometry_sigmas(delta: np.ndarray, cfg, bridged_s: float = 0.0) -> np.ndarray:
+    """(3,) std of one odometry edge moving ``delta`` (x m, y m, yaw rad) of which ``bridged_s`` seconds
+    were guessed by the VO, not measured; ``cfg``: MappingConfig."""
     d = float(np.hypot(delta[0], delta[1]))
     fxy, fyaw = cfg.odometry_sigma_floor
-    return np.array([max(fxy, cfg.odometry_sigma_xy_per_m * d)] * 2 + [max(fyaw, cfg.odometry_sigma_yaw_per_m * d)])
+    base = np.array([max(fxy, cfg.odometry_sigma_xy_per_m * d)] * 2 + [max(fyaw, cfg.odometry_sigma_yaw_per_m * d)])
+    bxy, byaw = cfg.odometry_bridge_sigma
+    return np.hypot(base, bridged_s * np.array([bxy, bxy, byaw]))
 
 
 def closure_noise(c: Closure, cfg) -> gtsam.noiseModel.Base:
@@ -94,19 +99,19 @@ def closure_noise(c: Closure, cfg) -> gtsam.noiseModel.Base:
 
 def build_graph(poses: np.ndarray, recording: np.ndarray, priors: list[tuple[int, np.ndarray, np.ndarray]],
                 closures: list[Closure], cfg, robust: bool = True, anchors: list[PointAnchor] = (),
-                init: gtsam.Values | None = None) -> gtsam.NonlinearFactorGraph:
+                init: gtsam.Values | None = None, bridged: np.ndarray | None = None) -> gtsam.NonlinearFactorGraph:
     """The graph over nodes ``poses (N, 3)`` (odometry, map frame) of recordings ``recording (N,)``;
     ``priors``: (node, pose, map-frame covariance); ``anchors``: hand-marked points (their helper poses
-    are added to ``init``). The closures come last, with the Cauchy / Huber kernel when configured and
-    ``robust``."""
+    are added to ``init``); ``bridged (N,)``: seconds of the odometry step into each node the VO guessed
+    (None: none). The closures come last, with the Cauchy / Huber kernel when configured and ``robust``."""
     g = gtsam.NonlinearFactorGraph()
     for k, pose, cov in priors:
         g.add(gtsam.PriorFactorPose2(X(k), pose2(pose),
                                      gtsam.noiseModel.Gaussian.Covariance(map_to_local_cov(cov, pose[2]))))
     for k in np.flatnonzero(recording[1:] == recording[:-1]):
         delta = between(poses[k], poses[k + 1])
-        g.add(gtsam.BetweenFactorPose2(X(int(k)), X(int(k) + 1), pose2(delta),
-                                       gtsam.noiseModel.Diagonal.Sigmas(odometry_sigmas(delta, cfg))))
+        sigmas = odometry_sigmas(delta, cfg, 0.0 if bridged is None else float(bridged[k + 1]))
+        g.add(gtsam.BetweenFactorPose2(X(int(k)), X(int(k) + 1), pose2(delta), gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
     add_point_anchors(g, init, anchors, cfg.anchor_point_sigma_m)
     kernel = None
     if robust and cfg.robust_kernel in ("cauchy", "huber"):
@@ -121,14 +126,15 @@ def build_graph(poses: np.ndarray, recording: np.ndarray, priors: list[tuple[int
 
 
 def optimise(poses: np.ndarray, recording: np.ndarray, priors, closures: list[Closure], cfg,
-             max_iterations: int = 100, anchors: list[PointAnchor] = (), start: np.ndarray | None = None
-             ) -> tuple[np.ndarray, dict]:
-    """Solve from ``start`` (default: the odometry poses); returns (optimised poses (N, 3), stats with
-    each closure's weight: the GNC inlier weight, or 1 with a fixed kernel)."""
+             max_iterations: int = 100, anchors: list[PointAnchor] = (), start: np.ndarray | None = None,
+             bridged: np.ndarray | None = None) -> tuple[np.ndarray, dict]:
+    """Solve from ``start`` (default: the odometry poses); ``bridged``: see :func:`build_graph`. Returns
+    (optimised poses (N, 3), stats with each closure's weight: the GNC inlier weight, or 1 with a fixed
+    kernel)."""
     init = gtsam.Values()
     for k, p in enumerate(poses if start is None else start):
         init.insert(X(k), pose2(p))
-    g = build_graph(poses, recording, priors, closures, cfg, anchors=anchors, init=init)
+    g = build_graph(poses, recording, priors, closures, cfg, anchors=anchors, init=init, bridged=bridged)
     weights = np.ones(len(closures))
     if cfg.robust_kernel == "gnc" and closures:
         n_fixed = int(g.size()) - len(closures)
