@@ -88,7 +88,9 @@ def run(folder: Path, cfg, seed: int = 0) -> dict:
             if not (np.all(np.isfinite(est.pose)) and np.all(np.isfinite(est.cov))):
                 out["non_finite"] += 1
                 continue
-            out["t"].append(t); out["pose"].append(est.pose); out["cov"].append(est.cov)
+            out["t"].append(t)
+            out["pose"].append(est.pose)
+            out["cov"].append(est.cov)
             out["pf_score"].append(est.pf.best_score if est.pf is not None and est.pf.updated else np.nan)
     except Exception as e:  # noqa: BLE001 -- the suite reports crashes instead of dying
         out["crash"] = f"{type(e).__name__}: {e}"

@@ -279,7 +279,8 @@ class BevPairEstimator:
         moved = self.lattice @ (_rot2(theta) @ L).T + _rot2(theta / 2) @ t
         if np.median(self.lattice[:, 0] - moved[:, 0]) < self.min_motion:  # ground slides back as we drive
             return None
-        h = lambda g: np.column_stack([g, np.ones(len(g))]) @ self.N.T
+        def h(g):
+            return np.column_stack([g, np.ones(len(g))]) @ self.N.T
         return vanishing_point(_unit_lines(h(self.lattice), h(moved)))
 
 

@@ -6,8 +6,8 @@ gives one.
 """
 from __future__ import annotations
 
-import numpy as np
 import cv2
+import numpy as np
 
 from .formats.camera import CameraModel, Extrinsics
 

@@ -211,7 +211,8 @@ def build_map(recordings: List[Path] = typer.Argument(..., help="recording folde
     from .config import load_config
     from .formats.camera import read_camera
     from .formats.recording import read_recording
-    from .mapping import ANCHORS, build_map as run_build, track_recording, write_build
+    from .mapping import ANCHORS, track_recording, write_build
+    from .mapping import build_map as run_build
     from .mapping.anchor import fit_anchor, read_anchor_points
     from .results import ResultsExistError, results_folder
 
@@ -404,7 +405,8 @@ def calibrate_intrinsics(images: List[Path] = typer.Argument(..., help="chessboa
     from dataclasses import replace
 
     from .formats.camera import write_camera
-    from .intrinsics import DEFAULT_EXTRINSICS, calibrate_intrinsics as calibrate, parse_pattern
+    from .intrinsics import DEFAULT_EXTRINSICS, parse_pattern
+    from .intrinsics import calibrate_intrinsics as calibrate
 
     if out.exists() and not overwrite:
         _fail(f"{out} exists; pass --overwrite to replace it")

@@ -72,7 +72,8 @@ class LaneDetector:
         self.reference_v = cfg.reference_road_v or (preset.reference_road_v if preset else 100.0)
         self._roi_cache: tuple | None = None
         self.last_gains: dict[int, float] = {}
-        k = lambda n: cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (n, n)) if n > 0 else None
+        def k(n):
+            return cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (n, n)) if n > 0 else None
         self._open, self._close = k(cfg.open_px), k(cfg.close_px)
 
     def _roi(self, shape: tuple[int, int], valid: np.ndarray | None) -> np.ndarray:

@@ -193,7 +193,8 @@ def test_pitch_monitor_reports_a_jump_not_vibration():
 
     rng = np.random.default_rng(3)
     mon = PitchMonitor(window=20, threshold_deg=1.0)
-    step = lambda deg, ok=True: SimpleNamespace(ok=ok, keyframe_pitch=np.radians(deg))
+    def step(deg, ok=True):
+        return SimpleNamespace(ok=ok, keyframe_pitch=np.radians(deg))
     assert all(mon.update(step(v)) is None for v in rng.normal(0.0, 0.6, 300))
     assert mon.update(None) is None and mon.update(step(5.0, ok=False)) is None and mon.update(step(np.nan)) is None
     fired = [(k, mon.update(step(v))) for k, v in enumerate(rng.normal(2.0, 0.6, 60))]

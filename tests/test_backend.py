@@ -70,10 +70,22 @@ def test_linear_chain_matches_closed_form_least_squares():
          estimate_every=False, prior_sigma=(prior_s, 1e-3, 1e-3))
     rows, rhs, w = [], [], []
     for i in range(1, n):
-        r = np.zeros(n); r[i], r[i - 1] = 1, -1; rows.append(r); rhs.append(d[i - 1]); w.append(odo_s ** -2)
+        r = np.zeros(n)
+        r[i], r[i - 1] = 1, -1
+        rows.append(r)
+        rhs.append(d[i - 1])
+        w.append(odo_s ** -2)
     for i, z in meas.items():
-        r = np.zeros(n); r[i] = 1; rows.append(r); rhs.append(z[0]); w.append(meas_s ** -2)
-    r = np.zeros(n); r[0] = 1; rows.append(r); rhs.append(0.0); w.append(prior_s ** -2)
+        r = np.zeros(n)
+        r[i] = 1
+        rows.append(r)
+        rhs.append(z[0])
+        w.append(meas_s ** -2)
+    r = np.zeros(n)
+    r[0] = 1
+    rows.append(r)
+    rhs.append(0.0)
+    w.append(prior_s ** -2)
     A, b, W = np.array(rows), np.array(rhs), np.diag(w)
     info = A.T @ W @ A
     x = np.linalg.solve(info, A.T @ W @ b)

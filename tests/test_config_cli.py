@@ -6,8 +6,8 @@ import sys
 
 import pytest
 import yaml
-
 from conftest import REPO
+
 from fgloc.config import ConfigError, PipelineConfig, config_to_yaml, load_config
 
 

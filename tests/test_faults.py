@@ -220,7 +220,8 @@ def test_paint_erased_only_in_the_stretch(rec_path, tmp_path):
     src, rec = read_recording(rec_path), read_recording(out)
     doc = read_faults(out)["faults"][0]
     assert doc["source_frames"] == [10, 19]
-    bright = lambda im: int(np.count_nonzero(im[..., 0] >= 200))
+    def bright(im):
+        return int(np.count_nonzero(im[..., 0] >= 200))
     # the stretch is x in [4, 6] m; frame 5 stands at x = 3 m and sees it close ahead: there the
     # paint is gone, farther on (x > 6.5 m) it is untouched
     ground, ok = _pixel_ground(CAM)

@@ -5,12 +5,18 @@ import importlib.util
 
 import numpy as np
 import pytest
-
 from conftest import REPO
+
 from fgloc import geometry as g
 from fgloc.bev import BevGrid, BevWarper
-from fgloc.camera import (distort_pixels, ground_from_image, horizon_row, image_from_ground,
-                          project_vehicle_points, vehicle_from_camera)
+from fgloc.camera import (
+    distort_pixels,
+    ground_from_image,
+    horizon_row,
+    image_from_ground,
+    project_vehicle_points,
+    vehicle_from_camera,
+)
 from fgloc.formats.camera import CameraModel, Extrinsics
 
 K = np.array([[350.0, 0, 320], [0, 350, 240], [0, 0, 1]])

@@ -28,7 +28,8 @@ def straight_road(folder: Path) -> Path:
     the route along its right-hand lane."""
     res, w, h = 0.02, 2000, 400
     lanes, road = np.zeros((h, w), np.uint8), np.zeros((h, w), np.uint8)
-    row = lambda y: round(h - (y + 4.0) / res - 0.5)
+    def row(y):
+        return round(h - (y + 4.0) / res - 0.5)
     road[row(3.0):row(-3.0)] = 255
     for y in (-2.8, 2.8):
         lanes[row(y) - 3:row(y) + 3] = 255

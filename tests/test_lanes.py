@@ -106,7 +106,8 @@ def test_duckietown_preset_separates_the_colours():
     det = LaneDetector(LaneConfig(preset="duckietown", blur_sigma_px=0))
     masks = det.masks(img)
     assert set(masks) == {"white", "yellow", "red"}
-    cols = lambda m: np.unique(np.nonzero(m[:140])[1])
+    def cols(m):
+        return np.unique(np.nonzero(m[:140])[1])
     assert cols(masks["white"]).tolist() == list(range(20, 30))
     assert cols(masks["yellow"]).tolist() == list(range(100, 106))
     assert np.unique(np.nonzero(masks["red"])[0]).tolist() == list(range(150, 160))

@@ -52,7 +52,8 @@ def drawn_map(path: np.ndarray, res: float = 0.02) -> LaneMap:
     grid = MapGrid.around(path[:, :2], res, 6.0)
     img = np.zeros(grid.shape, np.uint8)
     A = grid.pixel_from_frame()
-    px = lambda xy: np.rint((xy @ A[:2, :2].T + A[:2, 2]) * 8).astype(np.int32)
+    def px(xy):
+        return np.rint((xy @ A[:2, :2].T + A[:2, 2]) * 8).astype(np.int32)
     n = np.column_stack([-np.sin(path[:, 2]), np.cos(path[:, 2])])
     for off in (1.5, -1.5):
         cv2.polylines(img, [px(path[:, :2] + off * n)], True, 255, int(0.1 / res), cv2.LINE_AA, 3)
@@ -140,7 +141,8 @@ def test_within_range_keeps_only_the_near_bev():
         mask[np.abs(x - ahead) < 0.1] = 255
     grid = MapGrid((0.0, -4.0), 0.02, (400, 500))
     acc = accumulate(grid, BEV, np.zeros((1, 3)), [mask], [near])
-    px = lambda xy: np.rint(grid.pixel_from_frame()[:2] @ [xy[0], xy[1], 1]).astype(int)
+    def px(xy):
+        return np.rint(grid.pixel_from_frame()[:2] @ [xy[0], xy[1], 1]).astype(int)
     (c3, r3), (c6, r6) = px((3.0, 0.0)), px((6.0, 0.0))
     assert acc.hits[r3, c3] > 0.5 and acc.obs[r3, c3] > 0.5
     assert acc.obs[r6, c6] == 0 and acc.hits[r6, c6] == 0

@@ -144,7 +144,8 @@ def test_covariance_grows_with_fewer_inliers_and_larger_residuals(texture):
 
     vo = VisualOdometry(OdometryConfig(frontend="lk", **floors), GRID)
     rng = np.random.default_rng(2)
-    noisy = lambda pose: np.clip(render(texture, pose) + rng.normal(0, 25, GRID.shape), 0, 255).astype(np.uint8)
+    def noisy(pose):
+        return np.clip(render(texture, pose) + rng.normal(0, 25, GRID.shape), 0, 255).astype(np.uint8)
     vo.step(noisy(np.zeros(3)), 0.0)
     s = vo.step(noisy(compose(np.zeros(3), d)), 0.1)
     assert s.ok and s.rms_px > 1.5 * many.rms_px

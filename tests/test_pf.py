@@ -277,7 +277,8 @@ def test_no_paint_frames_skip_the_update_and_the_cloud_spreads(track, valid):
     res = run_drive(pf, track, truth, valid, rng, skip=skip)
     assert all(not est.updated and np.isnan(est.best_score) for _, est in res[40:80])
     assert all(est.updated for _, est in res[:40])
-    spread = lambda k: np.linalg.norm(res[k][1].sigma_vehicle[:2])
+    def spread(k):
+        return np.linalg.norm(res[k][1].sigma_vehicle[:2])
     assert spread(79) > 2.0 * spread(39)        # spread grows without updates (measured about x3)
     assert np.linalg.norm(res[-1][0][:2]) < 0.2  # and the filter recovers when paint returns
 

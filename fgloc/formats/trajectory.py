@@ -124,7 +124,9 @@ def read_cov_csv(path: str | Path) -> Trajectory:
         c = np.zeros((3, 3))
         for (i, j), val in zip(_UPPER, v[4:]):
             c[i, j] = c[j, i] = val
-        ts.append(v[0]); poses.append(v[1:4]); covs.append(c)
+        ts.append(v[0])
+        poses.append(v[1:4])
+        covs.append(c)
     return Trajectory(np.array(ts), np.array(poses).reshape(-1, 3), np.array(covs).reshape(-1, 3, 3))
 
 

@@ -170,7 +170,11 @@ def drive(route: Route, fps: float, laps: float, rng: np.random.Generator, start
             gy = -sn * (goal[0] - pose[0]) + c * (goal[1] - pose[1])
             kappa = float(np.clip(2.0 * gy / max(gx * gx + gy * gy, 1e-6), -kmax, kmax))  # pure pursuit
             if j == 0:
-                ts.append(k * dt); poses.append(pose.copy()); vs.append(v); ws.append(v * kappa); ss.append(s_rel)
+                ts.append(k * dt)
+                poses.append(pose.copy())
+                vs.append(v)
+                ws.append(v * kappa)
+                ss.append(s_rel)
             dth = v * kappa * h
             step = (np.array([v * h, 0.0, 0.0]) if abs(kappa) < 1e-9 else
                     np.array([np.sin(dth) / kappa, (1 - np.cos(dth)) / kappa, dth]))  # exact arc
