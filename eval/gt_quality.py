@@ -10,12 +10,15 @@
 * :func:`diagnostic_summary`: a trajectory scored on the GT clock, without the inconsistent GT poses.
 * :func:`estimate_heading_vs_motion`: an estimate's heading against the direction of the GT's motion, on the
   same samples as :func:`heading_vs_motion_mae`: whether a heading error is the GT's or the estimate's.
+* :func:`heading_by_window`: an estimate's heading error against the GT in time windows, with each window's
+  share of the error sum (where the heading MAE comes from).
 * :func:`image_check`: the camera's own word on each GT pose: the lane mask of the frame against the map
   rendered at the GT pose (the particle filter's distance), with the heading swept at the GT's position.
   Where the best heading is far from the GT's, the image says the GT heading is wrong there
   (:func:`heading_where_image_agrees` scores an estimate on both kinds of frame).
 
     python eval/gt_quality.py ESTIMATE.tum RECORDING [--chord 5] [--offset 0.0] [--image CONFIG]
+        [--windows 0,2.4,3.6,...]
 
 The checks only use the GT, the images, the map and the VO, never a localisation result, so scoring with
 them cannot favour a back end (the image check does depend on the camera model and the map).
@@ -199,6 +202,26 @@ def heading_where_image_agrees(est, check: dict, keep=None, max_offset: float = 
     return out
 
 
+def heading_by_window(est, gt, edges, offset: float = 0.0, exclude_y_below: float | None = 0.0) -> list[dict]:
+    """Per window ``[edges[k], edges[k+1])`` (s from the estimate's first stamp): frames, heading MAE (rad)
+    of ``est`` against ``gt`` read at estimate time + ``offset``, and the window's share of the absolute
+    heading error summed over every scored frame (GT y below ``exclude_y_below`` not scored)."""
+    from fgloc.metrics import interpolate_poses
+
+    g, ok = interpolate_poses(gt.t, gt.poses, est.t + offset)
+    if exclude_y_below is not None:
+        ok &= g[:, 1] >= exclude_y_below
+    e = np.abs(wrap_angle(est.poses[ok, 2] - g[ok, 2]))
+    t = est.t[ok] - est.t[0]
+    out = []
+    for a, b in zip(edges[:-1], edges[1:]):
+        sel = (t >= a) & (t < b)
+        out.append({"from_s": float(a), "to_s": float(b), "n": int(sel.sum()),
+                    "heading_mae_rad": float(e[sel].mean()) if sel.any() else float("nan"),
+                    "share": float(e[sel].sum() / e.sum()) if e.sum() > 0 else float("nan")})
+    return out
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -213,6 +236,8 @@ if __name__ == "__main__":
     ap.add_argument("--image", metavar="CONFIG", help="also the image check with this pipeline config "
                     "(the recording's camera and map), on the camera frames, GT read at camera time + offset")
     ap.add_argument("--every", type=int, default=1, help="image check on every n-th frame")
+    ap.add_argument("--windows", help="comma-separated window edges, s from the estimate's start: the heading "
+                    "error per window and its share of the whole (camera clock + --offset, GT y >= 0)")
     args = ap.parse_args()
     est, rec = read_tum(args.estimate), read_recording(args.recording)
     r = estimate_heading_vs_motion(est, rec.groundtruth, lambda p: p[:, 1] >= 0.0, chord=args.chord,
@@ -220,6 +245,10 @@ if __name__ == "__main__":
     print(f"{r['n']} GT samples (y >= 0, heading within 30 deg of the motion, chord {args.chord}): vs the GT motion "
           f"direction, estimate heading mean {r['estimate_mean_rad']:+.3f} rad, MAE {r['estimate_mae_rad']:.3f}; "
           f"GT heading mean {r['gt_mean_rad']:+.3f}, MAE {r['gt_mae_rad']:.3f}")
+    if args.windows:
+        for w in heading_by_window(est, rec.groundtruth, [float(x) for x in args.windows.split(",")], args.offset):
+            print(f"  {w['from_s']:5.1f}-{w['to_s']:5.1f} s: {w['n']:4d} frames, heading MAE {w['heading_mae_rad']:.3f} "
+                  f"rad, {100 * w['share']:.0f} % of the error sum")
     if args.image:
         from fgloc.config import load_config
         c = image_check(rec, load_config(args.image), args.offset, args.every)

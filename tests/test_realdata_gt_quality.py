@@ -124,3 +124,15 @@ def test_duckietown_image_check_disagrees_with_the_gt_heading_at_the_end():
     assert 0.2 <= agree[keep].mean() <= 0.6
     end = c["t"] > rec.timestamps[0] + 27.5
     assert end.sum() >= 5 and not agree[end].any()
+
+
+def test_heading_by_window_splits_the_error_and_its_share():
+    """A known heading error of 0.1 rad in the first 5 s and none after: per window MAE and share of the sum;
+    GT poses with y < 0 are not scored."""
+    t = np.arange(0.0, 10.0, 0.1)
+    gt = Trajectory(t, np.column_stack([t, np.where(t < 8.0, 1.0, -1.0), np.zeros_like(t)]))
+    est = Trajectory(t, gt.poses + np.column_stack([np.zeros((len(t), 2)), np.where(t < 5.0, 0.1, 0.0)]))
+    w = _gq().heading_by_window(est, gt, [0.0, 5.0, 10.0])
+    assert [x["n"] for x in w] == [50, 30]  # 8-10 s: GT y < 0
+    assert w[0]["heading_mae_rad"] == pytest.approx(0.1) and w[1]["heading_mae_rad"] == pytest.approx(0.0)
+    assert w[0]["share"] == pytest.approx(1.0) and w[1]["share"] == pytest.approx(0.0)
