@@ -26,6 +26,9 @@ lap is also localised on the start-pose-anchored
 map (``<keep>-start``) for the before / after. ``--gt-closures`` adds the map whose accepted closures take
 their relative poses from GT (``<keep>-gtclosures``): what perfect closures would give. Every run prints the
 accepted closures' error against GT across and along the matched paint.
+``--duckietown``: the real run with eval/mapping_duckietown.yaml: the runs of graph steps the VO bridged
+(heading change of the odometry vs GT across each), the closures, trajectory error vs GT (y >= 0) before /
+after, the built paint vs the town map's; ``--reference TUM`` also scores the nodes against a trajectory.
 """
 from __future__ import annotations
 
@@ -379,6 +382,7 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
             cache.write_bytes(pickle.dumps(track))
     result = build_map([track], cfg, anchor="start", progress=False)
     r = result.report
+    bridged_runs(track, rec.groundtruth)
     print(f"duckietown-autobot04: {r['nodes']} nodes, {r['submaps']} submaps; closures {r['proposed']} proposed, "
           f"{r['accepted']} accepted, {r['rejected']} rejected; planted: "
           f"{'ACCEPTED' if r['planted_false_candidate']['accepted'] else 'rejected'} "
@@ -430,6 +434,25 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
     a = associate(Trajectory(track.t, result.optimised), rec.groundtruth)
     out["paint_gt_poses"] = chamfer_line("map on GT poses (masks + BEV only)", *map_on(a.gt, [track], cfg), truth)
     return out
+
+
+def bridged_runs(track, gt: Trajectory, min_nodes: int = 3) -> None:
+    """Each run of at least ``min_nodes`` graph nodes whose odometry step the VO bridged (constant velocity):
+    its heading change in the odometry against the GT's across it (both ends with GT at y >= 0)."""
+    if track.bridged_s is None:
+        return
+    g, ok = interpolate_poses(gt.t, gt.poses, track.t)
+    on = np.concatenate([[False], track.bridged_s[1:] > 0, [False]])
+    starts, ends = np.flatnonzero(~on[:-1] & on[1:]), np.flatnonzero(on[:-1] & ~on[1:])  # nodes a..b-1 bridged
+    print(f"  VO bridged {track.bridged_s.sum():.1f} s of {track.t[-1] - track.t[0]:.1f} s; runs of >= {min_nodes} nodes:")
+    for a, b in zip(starts, ends):
+        i, j = a - 1, b - 1  # the node before the run and its last node
+        if b - a < min_nodes or not (ok[i] and ok[j] and g[i, 1] >= 0 and g[j, 1] >= 0):
+            continue
+        dv = between(track.odometry[i], track.odometry[j])[2]
+        dg = between(g[i], g[j])[2]
+        print(f"    t {track.t[i] - track.t[0]:5.2f}-{track.t[j] - track.t[0]:5.2f} s ({b - a} nodes): heading change "
+              f"odometry {dv:+.2f} rad, GT {dg:+.2f} rad")
 
 
 def track_path(result) -> float:

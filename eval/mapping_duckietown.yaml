@@ -21,7 +21,7 @@ mapping:
   odometry_sigma_yaw_per_m: 0.05
   odometry_sigma_floor: [0.0005, 0.002]
   odometry_bridge_sigma: [0.1, 1.0]  # the VO fails on 117 frames (plain floor, blurred turns) and bridges them at constant
-                                   # velocity (frames 46-65, in the first turn: 0.46 rad off the GT turn); told so, the graph puts the closure's
+                                   # velocity (the first turn, 1.5-3.0 s: +0.84 rad where the GT turns +0.52); told so, the graph puts the closure's
                                    # correction there (closure GNC weight 0.44 -> 1.0; paint median 4.7 -> 2.9 cm; 2.9-3.0 for
                                    # 0.05-0.2 m/s and 0.5-2 rad/s; VO seeds 1 / 2: 2.2 -> 2.7, 2.5 -> 2.5 cm)
   keyframe_spacing_m: 0.25
