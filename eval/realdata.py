@@ -26,6 +26,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -168,8 +169,10 @@ def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None =
     return rows
 
 
-MAPPING_RUNS = [("as configured", []), ("VO seed 1", ["odometry.seed=1"]), ("VO seed 2", ["odometry.seed=2"]),
-                ("bridged steps as measured", ["mapping.odometry_bridge_sigma=[0,0]"])]
+# (label, overrides, shares the first run's VO + masks pass: its overrides change only the pose graph)
+MAPPING_RUNS = [("as configured", [], True), ("VO seed 1", ["odometry.seed=1"], False),
+                ("VO seed 2", ["odometry.seed=2"], False),
+                ("bridged steps as measured", ["mapping.odometry_bridge_sigma=[0,0]"], True)]
 
 
 def mapping_lines(runs: list[tuple[str, dict]]) -> list[str]:
@@ -317,7 +320,10 @@ def main() -> None:
                                     duck["clock_offset_s"], check)}
     print(json.dumps({k: v for k, v in diag.items() if k != "rows"}, indent=1))
     bench = _tool("bench_mapping", "eval")
-    mapping = [(label, bench.duckietown(None, overrides)) for label, overrides in MAPPING_RUNS]
+    with tempfile.TemporaryDirectory() as tmp:  # the shared pass: tracked by the first run, read by the others
+        shared = Path(tmp) / "duckietown-track.pkl"
+        mapping = [(label, bench.duckietown(shared if same else None, overrides))
+                   for label, overrides, same in MAPPING_RUNS]
     print(f"wrote {write_readme(results, drift_rows, names, diag, mapping)}")
 
 
