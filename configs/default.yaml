@@ -183,11 +183,15 @@ mapping:
   robust_param: 2.0  # cauchy / huber: kernel width on the whitened closure error, sigmas
   start_sigma: [0.01, 0.01, 0.005]  # start prior std where the recording gives none / anchor none (m, m, rad)
   anchor_point_sigma_m: 0.02  # std of a hand-marked anchor point (build-map --anchor-points), m
-# Per-frame fault checks (fgloc.faults.FrameMonitor) in the Localizer.
+# Per-frame fault checks (fgloc.faults.FrameMonitor) in the Localizer, and the capture clock
 monitor:
   detect_occluders: true  # treat a large textureless region of the road ahead as an occluder (kept out of VO, no PF update that frame); false where the floor itself is plain (configs/duckietown.yaml: 79 of 816 real frames were flagged)
   no_paint_s: 3.0  # log when no lane paint has been seen for this long (the PF coasts on odometry) and again when paint is back; the simulated lap has natural stretches of 2 s)
   gated_run: 5  # this many PF poses in a row refused by the back end's gate (inconsistent with the odometry) are logged as a map / lane-mask disagreement (single refusals happen on clean laps)
+  stale_frames: false  # re-time stale frames (fgloc.stamps.CaptureClock): after a stall in the stamps, frames whose image changed no more than usual were taken before it and get the previous time + one frame interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off: on that run the re-timed 0.76 / 0.92 s gaps, which VO cannot match across, lost the iSAM2 run on 3 of 3 PF seeds
+  stall_factor: 3.0  # a stamp step over this many median frame intervals is a stall
+  stale_change_factor: 2.0  # an image change (mean grey difference of 80x60 thumbnails) over this many times the median change is motion: ends a stale run, and a stall followed by it was a real capture gap
+  stale_max_frames: 5  # at most this many stale frames after one stall (Duckietown: 3; a jump the change measure misses re-times at most this many fresh frames)
 # Results folders and logging.
 output:
   results_dir: results  # parent folder of timestamped results folders

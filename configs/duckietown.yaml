@@ -21,7 +21,7 @@ odometry:
   max_translation: 0.15
   keyframe_distance: 0.1
   keyframe_angle: 0.2
-  restart_after_gap: false  # the 0.8 / 0.97 s gaps are timestamp stalls of consecutive images: VO bridges them (a restart lost the run: lateral MAE 0.67 m)
+  restart_after_gap: false  # the 0.8 / 0.97 s stalls are followed by 3 stale frames consecutive to the one before (fgloc/stamps.py): VO chains through them (a restart lost the run: lateral MAE 0.67 m)
   pitch_monitor: false  # the keyframe-pitch estimate sits +6 deg off on this camera (BEV motion not rigid): it would "correct" the pitch by 12 deg
 pf:
   n_particles: 400   # with 200 and temperature 0.02 the cloud collapses to a line (rank-deficient covariance)

@@ -331,7 +331,8 @@ class OutputConfig(Section):
 
 
 class MonitorConfig(Section):
-    """Per-frame fault checks (fgloc.faults.FrameMonitor) in the Localizer."""
+    """Per-frame fault checks (fgloc.faults.FrameMonitor) in the Localizer, and the capture clock
+    (fgloc.stamps.CaptureClock) in the Localizer and in dead reckoning."""
 
     detect_occluders: bool = Field(
         True, description="treat a large textureless region of the road ahead as an occluder (kept out of VO, "
@@ -343,6 +344,18 @@ class MonitorConfig(Section):
     gated_run: int = Field(
         5, ge=1, description="this many PF poses in a row refused by the back end's gate (inconsistent with the "
         "odometry) are logged as a map / lane-mask disagreement (single refusals happen on clean laps)")
+    stale_frames: bool = Field(
+        False, description="re-time stale frames (fgloc.stamps.CaptureClock): after a stall in the stamps, frames "
+        "whose image changed no more than usual were taken before it and get the previous time + one frame "
+        "interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off: on that "
+        "run the re-timed 0.76 / 0.92 s gaps, which VO cannot match across, lost the iSAM2 run on 3 of 3 PF seeds")
+    stall_factor: float = Field(3.0, gt=1, description="a stamp step over this many median frame intervals is a stall")
+    stale_change_factor: float = Field(
+        2.0, gt=1, description="an image change (mean grey difference of 80x60 thumbnails) over this many times the "
+        "median change is motion: ends a stale run, and a stall followed by it was a real capture gap")
+    stale_max_frames: int = Field(
+        5, ge=1, description="at most this many stale frames after one stall (Duckietown: 3; a jump the change "
+        "measure misses re-times at most this many fresh frames)")
 
 
 class PipelineConfig(Section):

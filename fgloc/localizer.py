@@ -26,6 +26,7 @@ from .geometry import between, compose_with_cov
 from .lanes import LaneDetector
 from .odometry import OdometryStep, VisualOdometry
 from .pf import ParticleFilter, PfEstimate
+from .stamps import CaptureClock
 
 DEFAULT_START_SIGMA = (0.5, 0.5, 0.1)  # m, m, rad: where neither the recording nor the caller gives one
 
@@ -140,6 +141,8 @@ class Localizer:
         self._started = False
         self._last: PoseEstimate | None = None
         self.monitor = FrameMonitor(detect_occluders=config.monitor.detect_occluders)  # gaps, bad/occluded frames
+        self.clock = CaptureClock.from_config(config.monitor)  # stale frames after a stall: their capture time
+        self._stamp: float | None = None  # the previous frame's stamp as given
         o = config.odometry  # a camera pitch that jumped (a bump): the BEV is rebuilt
         self.pitch = PitchMonitor(o.pitch_monitor_window, o.pitch_monitor_deg) if o.pitch_monitor else None
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
@@ -156,15 +159,23 @@ class Localizer:
         return (self.backend,) if self.batch is None else (self.backend, self.batch)
 
     def process(self, frame: np.ndarray, t: float) -> PoseEstimate:
-        """Localise one frame (BGR or grayscale, as the camera gives it) taken at time ``t`` (s)."""
-        if self._last is not None and t <= self._last.t:                        # a live stream's bad stamp
-            return replace(self._last, events=[f"timestamp {t} does not advance: frame dropped"], dropped=True)
+        """Localise one frame (BGR or grayscale, as the camera gives it) stamped ``t`` (s). The estimate's
+        ``t`` is when the frame was taken: ``t`` itself unless the capture clock re-timed a stale frame."""
+        if self._stamp is not None and t <= self._stamp:                        # a live stream's bad stamp
+            events = [f"timestamp {t} does not advance: frame dropped"]
+            if self._last is None:
+                return PoseEstimate(t, *self._start, events=events, dropped=True)
+            return replace(self._last, events=events, dropped=True)
         self.timer.start()
+        self._stamp, clock_events = t, []
+        if self.clock is not None and frame is not None and frame.size:
+            capture = self.clock.update(frame, t)                               # stale after a stall?
+            t, clock_events = capture.t, [capture.event] if capture.event else []
         check = self.monitor.check(frame, t)                                    # frame and time faults
         if not self._started and not check.use_image:                           # nothing to start from
             return PoseEstimate(t, *self._start, events=list(check.events), dropped=True)
         if not check.use_image:                                                 # blind: motion guess only
-            return self._blind(t, list(check.events))
+            return self._blind(t, clock_events + list(check.events))
         if (self.config.odometry.restart_after_gap and self._seen_t is not None
                 and t - self._seen_t >= self.config.pf.gap_min_s):
             self.vo.reset()                                                     # after a gap: a new VO chain
@@ -176,7 +187,7 @@ class Localizer:
         gray = bev if bev.ndim == 2 else cv2.cvtColor(bev, cv2.COLOR_BGR2GRAY)
         occluder = None if check.occluded is None else self.vo.keep_out(self.warper.warp(check.occluded.view(np.uint8)))
         step = self.vo.step(gray, t, self.warper.valid, occluder)               # visual odometry step
-        events = list(check.events) + self._check_pitch(step)
+        events = clock_events + list(check.events) + self._check_pitch(step)
         self.timer.lap("vo")
         if not self._started:                                                   # first frame: start prior
             for b in self._backends():

@@ -451,13 +451,17 @@ def dead_reckon(recording, cfg, max_frames: int | None = None, progress: bool = 
     last motion forward (constant velocity) with twice its standard deviation, a guess that
     ``summary["bridged_frames"]`` lists (frame indices); the next good step is composed onto its own
     reference frame's pose. With ``odometry.wheel_fusion`` and an odometry.csv,
-    wheel motion is fused into each step, and used alone where VO failed.
+    wheel motion is fused into each step, and used alone where VO failed. Times are capture times
+    (:class:`~fgloc.stamps.CaptureClock`, ``monitor.stale_frames``): ``summary["stale_frames"]`` lists
+    the frames re-timed; ``summary["frame_index"]`` is each trajectory sample's frame index.
     """
     from tqdm import tqdm
 
     from .formats.trajectory import Trajectory
+    from .stamps import CaptureClock
 
     oc = cfg.odometry
+    clock = CaptureClock.from_config(cfg.monitor)
     grid = BevGrid.from_config(cfg.bev)
     warper = BevWarper(recording.camera, grid)
     vo = VisualOdometry(oc, grid, recording.camera)
@@ -466,15 +470,20 @@ def dead_reckon(recording, cfg, max_frames: int | None = None, progress: bool = 
         log.warning("odometry.wheel_fusion is set but %s has no odometry.csv: VO only", recording.root)
     pose = np.zeros(3) if recording.start_pose is None else np.asarray(recording.start_pose, float)
     cov = np.zeros((3, 3)) if recording.start_sigma is None else np.diag(np.asarray(recording.start_sigma) ** 2)
-    ts, poses, covs, bridged = [], [], [], []
+    ts, poses, covs, bridged, stale, index = [], [], [], [], [], []
     status: dict[str, int] = {}
     inliers, vo_wall, vo_cpu, last = [], 0.0, 0.0, None  # last = (rate, rate cov per s^2) of the last motion
     n = len(recording) if max_frames is None else min(max_frames, len(recording))
     for frame in tqdm(recording.frames(stop=n), total=n, desc="odometry", unit="frame", disable=not progress):
         img = frame.image if frame.image.ndim == 2 else cv2.cvtColor(frame.image, cv2.COLOR_BGR2GRAY)
         bev = warper.warp(img)
+        t = frame.t
+        if clock is not None:
+            t = clock.update(img, frame.t).t
+            if t != frame.t:
+                stale.append(frame.index)
         t0, c0 = time.perf_counter(), time.process_time()
-        step = vo.step(bev, frame.t, warper.valid)
+        step = vo.step(bev, t, warper.valid)
         vo_wall += time.perf_counter() - t0
         vo_cpu += time.process_time() - c0
         if step is not None:
@@ -499,14 +508,15 @@ def dead_reckon(recording, cfg, max_frames: int | None = None, progress: bool = 
             elif step.dt > 0:
                 last = (delta / step.dt, dcov / step.dt ** 2)
             pose, cov = compose_with_cov(ref_pose, ref_cov, delta, dcov)
-        ts.append(frame.t)
+        ts.append(t)
+        index.append(frame.index)
         poses.append(pose)
         covs.append(cov)
     traj = Trajectory(np.array(ts), np.array(poses).reshape(-1, 3), np.array(covs).reshape(-1, 3, 3))
     n_steps = max(len(ts) - 1, 1)
     summary = {"frames": len(ts), "skipped_frames": len(recording.skipped), "frontend": oc.frontend,
                "steps_by_status": status, "failed_steps": sum(v for k, v in status.items() if k not in ("ok", "still")),
-               "bridged_frames": bridged,
+               "bridged_frames": bridged, "stale_frames": stale, "frame_index": index,
                "mean_inliers": float(np.mean(inliers)) if inliers else 0.0,
                "vo_ms_per_frame": 1000.0 * vo_wall / n_steps, "vo_cpu_ms_per_frame": 1000.0 * vo_cpu / n_steps,
                "path_length_m": traj.path_length(), "wheel_fusion": wheel is not None}

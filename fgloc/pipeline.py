@@ -87,7 +87,8 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
     write_run_files(out, cfg)
     n_total = len(rec) if max_frames is None else min(max_frames, len(rec))
     stats = {"frames": 0, "skipped_frames": [], "vo_failed": 0, "pf_skipped": 0, "multimodal": 0,
-             "non_finite": 0, "frame_errors": 0, "dropped": 0, "interrupted": False}
+             "non_finite": 0, "frame_errors": 0, "dropped": 0, "stale_frames": [],
+             "interrupted": False}
     snapshots, next_snap = [], -math.inf
     pf_sum, pf_n = np.zeros(3), 0  # the particle cloud's spread (vehicle frame) after each update: a running sum
     t_start = time.perf_counter()
@@ -111,7 +112,12 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
                     stats["non_finite"] += 1
                     log.error("frame %d: non-finite estimate, not written", frame.index)
                     continue
-                w.write(frame.t, est.pose, est.cov)
+                w.write(est.t, est.pose, est.cov)  # when the frame was taken (a stale frame: re-timed)
+                if est.t != frame.t:
+                    stats["stale_frames"].append(frame.index)
+                clock = [e for e in est.events if e.startswith(("stale frame", "after the stale frames"))]
+                if clock:
+                    log.warning("frame %d: %s", frame.index, "; ".join(clock))
                 stats["frames"] += 1
                 stats["vo_failed"] += int(est.odometry is not None and not est.odometry.ok)
                 stats["pf_skipped"] += int(est.pf is not None and not est.pf.updated)

@@ -448,3 +448,38 @@ def test_keep_out_ignores_a_static_occluder(texture):
     assert errs[True] < 0.01 and errs[False] > 0.1, errs
     grown = vo.keep_out(box)
     assert grown[box].all() and grown.sum() > box.sum()
+
+
+def test_dead_reckoning_retimes_stale_frames_after_a_stall(sim_oval, tmp_path):
+    """A stream that stalls the way the Duckietown camera did: after frame 9 the stamps jump 0.9 s, the
+    next three frames (source 10-12) were taken before the stall and arrive stale, then source frame 40
+    brings the 0.9 s of motion under a 10 ms stamp step. With ``monitor.stale_frames`` the three are
+    re-timed to within 5 ms of when they were taken and every other frame keeps its stamp; off, nothing
+    is re-timed. (The thumbnail change of the jump here is 2.2x a frame's; at 18 frames of motion it is
+    1.96x, under ``monitor.stale_change_factor``: noisy frames saturate the measure, see fgloc.stamps.)"""
+    import shutil
+
+    from fgloc.config import PipelineConfig
+    from fgloc.formats.recording import read_recording
+    from fgloc.odometry import dead_reckon
+    src = read_recording(sim_oval)
+    order = list(range(0, 13)) + list(range(40, 80))
+    t = np.array([src.timestamps[i] for i in order])
+    t[10:13] = src.timestamps[40] - np.array([0.03, 0.02, 0.01])  # stale: stamped on arrival, after the stall
+    root = tmp_path / "rec"
+    shutil.copytree(sim_oval, root, ignore=shutil.ignore_patterns("frames", "timestamps.csv"))
+    shutil.copytree(sim_oval.parent / "map", tmp_path / "map")
+    (root / "frames").mkdir()
+    for k, i in enumerate(order):
+        shutil.copy(sim_oval / "frames" / f"{i:06d}.jpg", root / "frames" / f"{k:06d}.jpg")
+    (root / "timestamps.csv").write_text("frame,t\n" + "".join(f"{k},{x:.6f}\n" for k, x in enumerate(t)))
+    rec = read_recording(root)
+    on = PipelineConfig().model_copy(update={"monitor": PipelineConfig().monitor.model_copy(
+        update={"stale_frames": True})})
+    traj, summary = dead_reckon(rec, on, progress=False)
+    assert summary["stale_frames"] == [10, 11, 12]
+    assert summary["frame_index"] == list(range(len(order)))
+    assert np.abs(traj.t[10:13] - src.timestamps[10:13]).max() < 0.005
+    assert np.array_equal(traj.t[:10], t[:10]) and np.array_equal(traj.t[13:], t[13:])
+    off, summary_off = dead_reckon(rec, PipelineConfig(), progress=False)
+    assert summary_off["stale_frames"] == [] and np.array_equal(off.t, t)

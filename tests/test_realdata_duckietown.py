@@ -193,3 +193,22 @@ def test_kitti_clip_odometry_drift(tmp_path):
     assert summary["failed_steps"] == 0
     assert d["translation_pct"] < 3.5
     assert d["heading_deg_per_100m"] < 10.0
+
+
+def test_stale_frames_after_the_first_stall_are_written_with_their_capture_times(tmp_path):
+    """``--set monitor.stale_frames=true`` on frames 0-59: the three frames after the 0.8 s stall (43-45) are
+    listed in summary.json and written to trajectory.tum 0.73-0.77 s before their stamps, one frame
+    interval apart after frame 42; every other frame keeps its stamp."""
+    from fgloc.formats.trajectory import read_tum
+
+    src = data_path("duckietown-autobot04")
+    out = tmp_path / "stale"
+    res = CliRunner().invoke(app, ["localize", str(src), "--camera-file", str(CAMERA), "--config", str(CONFIG),
+                                   "--backend", "isam2", "--max-frames", "60", "--out", str(out),
+                                   "--set", "monitor.stale_frames=true"])
+    assert res.exit_code == 0, res.output
+    assert json.loads((out / "summary.json").read_text())["stale_frames"] == [43, 44, 45]
+    t, stamps = read_tum(out / "trajectory.tum").t, read_recording(src).timestamps[:60]
+    assert np.array_equal(np.delete(t, [43, 44, 45]), np.delete(stamps, [43, 44, 45]))
+    assert np.all((stamps[43:46] - t[43:46] > 0.7) & (stamps[43:46] - t[43:46] < 0.8))
+    assert np.allclose(np.diff(t[42:46]), np.median(np.diff(stamps[:42])), atol=0.01)

@@ -100,17 +100,17 @@ def track_recording(rec: Recording, cfg: PipelineConfig, anchor: str = "start", 
     masks = PackedMasks(grid.shape)
     ts, keep = [], []
     n = len(rec) if max_frames is None else min(max_frames, len(rec))
-    by_t = {float(t): i for i, t in enumerate(traj.t)}
-    bridged = np.zeros(len(traj.t))  # per VO frame: the time its step was guessed (constant velocity)
-    i = np.searchsorted(traj.t, rec.timestamps[np.asarray(summary["bridged_frames"], int)])  # frame -> VO sample
+    sample = {f: k for k, f in enumerate(summary["frame_index"])}  # frame index -> VO sample
+    bridged = np.zeros(len(traj.t))  # per VO sample: the time its step was guessed (constant velocity)
+    i = np.array([sample[f] for f in summary["bridged_frames"]], int)
     i = i[i > 0]
     bridged[i] = traj.t[i] - traj.t[i - 1]
     for frame in tqdm(rec.frames(0, n), total=n, desc=f"masks {rec.name}", unit="frame", disable=not progress):
-        if frame.index % mc.frame_step or frame.t not in by_t:
+        if frame.index % mc.frame_step or frame.index not in sample:
             continue
         masks.append(lanes.mask(warper.warp(frame.image), warper.valid))
-        ts.append(frame.t)
-        keep.append(by_t[frame.t])
+        ts.append(traj.t[sample[frame.index]])  # its capture time (a stale frame's is earlier than its stamp)
+        keep.append(sample[frame.index])
     cum = np.cumsum(bridged)[keep]  # bridged time between consecutive nodes
     return Track(rec.name, np.array(ts), poses[keep], masks, observed_region(warper.valid, grid.shape, mc.valid_erode_px),
                  prior, rec.groundtruth, summary, np.diff(cum, prepend=cum[:1]))
