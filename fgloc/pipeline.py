@@ -18,6 +18,7 @@ from .formats.recording import Recording
 from .formats.trajectory import TrajectoryWriter, read_tum
 from .localizer import DEFAULT_START_SIGMA, Localizer
 from .results import write_run_files
+from .stamps import EVENT as CLOCK_EVENT
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +116,7 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
                 w.write(est.t, est.pose, est.cov)  # when the frame was taken (a stale frame: re-timed)
                 if est.t != frame.t:
                     stats["stale_frames"].append(frame.index)
-                clock = [e for e in est.events if e.startswith(("stale frame", "after the stale frames"))]
+                clock = [e for e in est.events if e.startswith(CLOCK_EVENT)]
                 if clock:
                     log.warning("frame %d: %s", frame.index, "; ".join(clock))
                 stats["frames"] += 1

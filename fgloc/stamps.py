@@ -35,6 +35,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from .faults import check_time_step
+
+EVENT = "capture clock: "  # every event of the clock starts so (the pipeline logs them)
 THUMB = (80, 60)  # the image change is measured on this thumbnail (cheap, and blind to sensor noise)
 
 
@@ -69,7 +72,6 @@ class CaptureClock:
         self.t_stamp: float | None = None                   # the previous frame's stamp
         self.t_capture: float | None = None                 # ... and its capture time
         self.stale_run = 0                                  # stale frames so far in this run (0: none)
-        self.n_stale = 0
 
     @classmethod
     def from_config(cls, monitor) -> CaptureClock | None:
@@ -80,33 +82,33 @@ class CaptureClock:
 
     def update(self, image: np.ndarray, t: float) -> Capture:
         thumb = thumbnail(image)
-        if self.prev is None or self.t_stamp is None or t <= self.t_stamp:
+        nominal = float(np.median(self.dts)) if len(self.dts) >= 5 else None
+        step = check_time_step(self.t_stamp, t, nominal, self.stall_factor)  # a stall is a time gap by its stamps
+        if self.prev is None or not step.usable:
             self.prev, self.t_stamp, self.t_capture = thumb, t, t  # first frame, or a bad stamp (not ours to judge)
             return Capture(t)
-        dt, change = t - self.t_stamp, image_change(self.prev, thumb)
-        nominal = float(np.median(self.dts)) if len(self.dts) >= 5 else None
+        dt, change = step.dt, image_change(self.prev, thumb)
         usual = float(np.median(self.changes)) if len(self.changes) >= 5 else None
         self.prev, self.t_stamp = thumb, t
-        capture, ordinary = Capture(t), nominal is None or dt <= self.stall_factor * nominal
+        capture, ordinary = Capture(t), step.kind != "gap"
         if nominal is not None and usual is not None:
             moved = change > self.change_factor * usual
             guess = self.t_capture + nominal
             if self.stale_run == 0 and not ordinary and not moved:
                 self.stale_run = 1
-                capture = Capture(guess, True, f"stale frame: a {dt:.3f} s stall but the image changed as over "
+                capture = Capture(guess, True, f"{EVENT}stale frame: a {dt:.3f} s stall but the image changed as over "
                                   f"one frame ({change:.1f} grey levels, usual {usual:.1f}): re-timed {t - guess:.3f} s earlier")
             elif 0 < self.stale_run < self.max_stale and not moved and guess < t:
                 self.stale_run += 1
-                capture = Capture(guess, True, f"stale frame {self.stale_run} after a stall: re-timed "
+                capture = Capture(guess, True, f"{EVENT}stale frame {self.stale_run} after a stall: re-timed "
                                   f"{t - guess:.3f} s earlier")
             elif self.stale_run:
                 self.stale_run, ordinary = 0, False  # the stall's motion arrives: this frame keeps its stamp
                 if moved:
-                    capture = Capture(t, False, f"after the stale frames the image jumps ({change:.1f} grey levels, "
-                                      f"{change / usual:.1f}x the usual): the stall's motion, kept at its stamp")
+                    capture = Capture(t, False, f"{EVENT}after the stale frames the image jumps ({change:.1f} grey "
+                                      f"levels, {change / usual:.1f}x the usual): the stall's motion, kept at its stamp")
         if ordinary and not capture.stale:  # the medians learn from ordinary frames only
             self.dts.append(dt)
             self.changes.append(change)
-        self.n_stale += int(capture.stale)
         self.t_capture = capture.t
         return capture
