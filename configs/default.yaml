@@ -132,6 +132,7 @@ backend:
   nonholonomic_sigma: 0.01  # replace each VO step's sideways motion by the arc's (no side slip), with this sigma per metre travelled; null = use the VO's own sideways motion
   odometry_fallback_xy: 0.1  # sigma of a failed odometry step (constant-velocity guess), x and y, m
   odometry_fallback_yaw: 0.05  # sigma of a failed odometry step, yaw, rad
+  odometry_fallback_curvature: 0.0  # a constant-velocity guess may miss a turn begun or ended in it: std of the path's curvature, 1/m; the guess of distance d then has heading std += this x d and sideways std += this x d^2 / 2 (0 = off: only the sigmas relative to the guessed motion)
   gate_chi2: 16.27  # Mahalanobis gate on pose factors against the prediction (chi2, 3 dof; 16.27 = 99.9 %); null = no gate
   gate_reset_after: 30  # after this many gated pose factors in a row that agree with each other, accept them without the robust kernel until one passes the gate (the graph is lost)
   relinearize_threshold: 0.01  # iSAM2 relinearisation threshold (tangent units)
@@ -188,7 +189,7 @@ monitor:
   detect_occluders: true  # treat a large textureless region of the road ahead as an occluder (kept out of VO, no PF update that frame); false where the floor itself is plain (configs/duckietown.yaml: 79 of 816 real frames were flagged)
   no_paint_s: 3.0  # log when no lane paint has been seen for this long (the PF coasts on odometry) and again when paint is back; the simulated lap has natural stretches of 2 s)
   gated_run: 5  # this many PF poses in a row refused by the back end's gate (inconsistent with the odometry) are logged as a map / lane-mask disagreement (single refusals happen on clean laps)
-  stale_frames: false  # re-time stale frames (fgloc.stamps.CaptureClock): after a stall in the stamps, frames whose image changed no more than usual were taken before it and get the previous time + one frame interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off: on that run the re-timed 0.76 / 0.92 s gaps, which VO cannot match across, lost the iSAM2 run on 3 of 3 PF seeds
+  stale_frames: false  # re-time stale frames (fgloc.stamps.CaptureClock): after a stall in the stamps, frames whose image changed no more than usual were taken before it and get the previous time + one frame interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off: on that run the re-timed 0.76 / 0.92 s gaps, which VO cannot match across, lost the iSAM2 run on 3 of 3 PF seeds; with backend.odometry_fallback_curvature 4 it held on PF seeds 0-2 but was lost on VO seed 1 (README)
   stall_factor: 3.0  # a stamp step over this many median frame intervals is a stall
   stale_change_factor: 2.0  # an image change (mean grey difference of 80x60 thumbnails) over this many times the median change is motion: ends a stale run, and a stall followed by it was a real capture gap
   stale_max_frames: 5  # at most this many stale frames after one stall (Duckietown: 3; a jump the change measure misses re-times at most this many fresh frames)

@@ -240,6 +240,10 @@ class BackendConfig(Section):
     odometry_fallback_xy: float = Field(
         0.1, gt=0, description="sigma of a failed odometry step (constant-velocity guess), x and y, m")
     odometry_fallback_yaw: float = Field(0.05, gt=0, description="sigma of a failed odometry step, yaw, rad")
+    odometry_fallback_curvature: float = Field(
+        0.0, ge=0, description="a constant-velocity guess may miss a turn begun or ended in it: std of the path's "
+        "curvature, 1/m; the guess of distance d then has heading std += this x d and sideways std += this x d^2 / 2 "
+        "(0 = off: only the sigmas relative to the guessed motion)")
     gate_chi2: float | None = Field(
         16.27, gt=0, description="Mahalanobis gate on pose factors against the prediction (chi2, 3 dof; "
                                  "16.27 = 99.9 %); null = no gate")
@@ -348,7 +352,8 @@ class MonitorConfig(Section):
         False, description="re-time stale frames (fgloc.stamps.CaptureClock): after a stall in the stamps, frames "
         "whose image changed no more than usual were taken before it and get the previous time + one frame "
         "interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off: on that "
-        "run the re-timed 0.76 / 0.92 s gaps, which VO cannot match across, lost the iSAM2 run on 3 of 3 PF seeds")
+        "run the re-timed 0.76 / 0.92 s gaps, which VO cannot match across, lost the iSAM2 run on 3 of 3 PF seeds; "
+        "with backend.odometry_fallback_curvature 4 it held on PF seeds 0-2 but was lost on VO seed 1 (README)")
     stall_factor: float = Field(3.0, gt=1, description="a stamp step over this many median frame intervals is a stall")
     stale_change_factor: float = Field(
         2.0, gt=1, description="an image change (mean grey difference of 80x60 thumbnails) over this many times the "

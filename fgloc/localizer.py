@@ -88,9 +88,11 @@ class MotionFallback:
     bridged by real measurement whenever VO can).
     """
 
-    def __init__(self, floor_xy: float, floor_yaw: float, rel_sigma: tuple[float, float, float] = (0.3, 0.15, 0.3)):
+    def __init__(self, floor_xy: float, floor_yaw: float, rel_sigma: tuple[float, float, float] = (0.3, 0.15, 0.3),
+                 curvature: float = 0.0):
         self.floor = np.array([floor_xy, floor_xy, floor_yaw])
         self.rel = np.asarray(rel_sigma, float)   # std per unit of guessed motion (forward, left, yaw)
+        self.curvature = float(curvature)         # std of the path's curvature over a guess, 1/m
         self.velocity = np.zeros(3)               # last good VO motion per second, vehicle frame
         self.pending: list[tuple[float, np.ndarray, np.ndarray]] = []  # guesses since the last good step
         self.t: float | None = None               # time of the previous frame
@@ -110,7 +112,8 @@ class MotionFallback:
                 return step.delta, step.cov
             return between(acc, step.delta), step.cov + acc_cov
         guess = self.velocity * dt
-        sigma = self.floor + self.rel * np.abs([guess[0], guess[0], guess[2]])
+        d = abs(guess[0])                         # a turn begun in the guess: heading k d, sideways k d^2 / 2
+        sigma = self.floor + self.rel * np.abs([d, d, guess[2]]) + self.curvature * np.array([0.0, d * d / 2, d])
         cov = np.diag(sigma ** 2)
         self.pending.append((t, guess, cov))
         return guess, cov
@@ -146,10 +149,12 @@ class Localizer:
         o = config.odometry  # a camera pitch that jumped (a bump): the BEV is rebuilt
         self.pitch = PitchMonitor(o.pitch_monitor_window, o.pitch_monitor_deg) if o.pitch_monitor else None
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
-        self._motion = MotionFallback(config.backend.odometry_fallback_xy, config.backend.odometry_fallback_yaw)
+        b = config.backend
+        self._motion = MotionFallback(b.odometry_fallback_xy, b.odometry_fallback_yaw,
+                                      curvature=b.odometry_fallback_curvature)
         self._pf_t: float | None = None  # when the particles were last moved
         self._seen_t: float | None = None  # time of the last usable image
-        b = config.backend  # the map's own error: reported, never fused (it does not average out)
+        # the map's own error: reported, never fused (it does not average out)
         self.map_cov = np.diag([b.map_sigma_xy ** 2, b.map_sigma_xy ** 2, b.map_sigma_yaw ** 2])
         self.timer = StageTimer()
         self._gated_run = 0  # consecutive PF poses the back end's gate refused

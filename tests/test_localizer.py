@@ -184,3 +184,29 @@ def test_pf_seed_comes_from_the_config_unless_given(sim_clip):
     assert not np.allclose(a, b)
     assert np.allclose(cloud(load_config(None, ["pf.seed=1"]), seed=0), a)
     assert np.allclose(cloud(load_config(None, ["pf.seed=1"])), b)
+
+
+def test_a_guess_across_a_turn_begun_in_a_gap_is_covered_only_with_the_curvature_term():
+    """MotionFallback over a 0.9 s gap after straight driving at 0.4 m/s, while the car turned on an arc
+    of radius 0.5 m (as the Duckiebot did in its second stall): the constant-velocity guess goes straight.
+    With ``curvature`` 0 its sigmas (relative to the guessed motion) put the true motion far outside
+    (Mahalanobis > 10 sigma); with curvature 4 / m it is inside the 99.9 % bound (3 dof)."""
+    from fgloc.localizer import MotionFallback
+    from fgloc.odometry import OdometryStep
+
+    dt, v, radius = 0.9, 0.4, 0.5
+    yaw = v * dt / radius                                     # 0.72 rad turned in the gap
+    truth = np.array([radius * np.sin(yaw), radius * (1 - np.cos(yaw)), yaw])
+    d2 = {}
+    for k in (0.0, 4.0):
+        m = MotionFallback(0.01, 0.05, curvature=k)
+        m.step(0.0, None)
+        good = OdometryStep(t=0.033, dt=0.033, delta=np.array([v * 0.033, 0.0, 0.0]), cov=np.eye(3) * 1e-6,
+                            n_inliers=100, ok=True)
+        m.step(0.033, good)
+        guess, cov = m.step(0.033 + dt, None)
+        assert guess == pytest.approx([v * dt, 0.0, 0.0])     # straight on at the last speed
+        r = truth - guess
+        d2[k] = float(r @ np.linalg.solve(cov, r))
+    assert d2[0.0] > 100.0
+    assert d2[4.0] < 16.27

@@ -107,7 +107,8 @@ def corner_run(tmp_path_factory):
 
 
 def test_after_the_first_corner_the_graph_follows_the_map(corner_run):
-    """Across the stall the images show a few cm of motion where the GT moves 0.28 m: the estimate comes out of
+    """After the stall three stale frames show a frame's motion each and the 0.28 m the GT drove in it arrives
+    in one 22 ms stamp step (fgloc/stamps.py; the clock is off here): the estimate comes out of
     it behind, and the first corner is where the map tells. The PF snaps there; the graph must follow it
     (``backend.gate_reset_after``) instead of gating it out while it coasts on the odometry."""
     from fgloc.formats.trajectory import read_tum
