@@ -16,9 +16,11 @@
   rendered at the GT pose (the particle filter's distance), with the heading swept at the GT's position.
   Where the best heading is far from the GT's, the image says the GT heading is wrong there
   (:func:`heading_where_image_agrees` scores an estimate on both kinds of frame).
+* :func:`camera_vs_gt_figure`: the same question for a few frames as a picture, the estimate's map view
+  beside the GT's (:func:`worst_heading_frames` picks the frames of the largest heading errors).
 
     python eval/gt_quality.py ESTIMATE.tum RECORDING [--chord 5] [--offset 0.0] [--image CONFIG]
-        [--windows 0,2.4,3.6,...]
+        [--windows 0,2.4,3.6,...] [--figure PNG (with --image)]
 
 The checks only use the GT, the images, the map and the VO, never a localisation result, so scoring with
 them cannot favour a back end (the image check does depend on the camera model and the map).
@@ -202,6 +204,65 @@ def heading_where_image_agrees(est, check: dict, keep=None, max_offset: float = 
     return out
 
 
+def worst_heading_frames(est, gt, k: int = 6, min_gap_s: float = 1.0, offset: float = 0.0,
+                         exclude_y_below: float | None = 0.0) -> np.ndarray:
+    """Indices into ``est`` of up to ``k`` samples with the largest heading error against ``gt`` (read at
+    estimate time + ``offset``; GT y below ``exclude_y_below`` not scored), at least ``min_gap_s`` apart
+    (one per bad stretch), in time order."""
+    from fgloc.metrics import interpolate_poses
+
+    g, ok = interpolate_poses(gt.t, gt.poses, est.t + offset)
+    if exclude_y_below is not None:
+        ok &= g[:, 1] >= exclude_y_below
+    e = np.where(ok, np.abs(wrap_angle(est.poses[:, 2] - g[:, 2])), -1.0)
+    picked: list[int] = []
+    for i in np.argsort(-e, kind="stable"):
+        if e[i] < 0 or len(picked) == k:
+            break
+        if all(abs(est.t[i] - est.t[j]) >= min_gap_s for j in picked):
+            picked.append(int(i))
+    return np.array(sorted(picked), int)
+
+
+def camera_vs_gt_figure(path, rec, cfg, est, indices, offset: float = 0.0):
+    """One tile per frame index (into ``rec``): its BEV with the lane mask (white), the map's paint
+    rendered at the GT pose (camera time + ``offset``; green) and at the estimate (magenta): which pose
+    the camera's own view of the paint fits. Forward is up, left is left; the title gives both headings.
+    Returns per tile (frame index, s from the recording's start, GT heading, estimate heading in rad)."""
+    import cv2
+    from matplotlib.figure import Figure
+
+    from fgloc.bev import BevGrid, BevWarper
+    from fgloc.lanes import LaneDetector
+    from fgloc.metrics import interpolate_poses
+    from fgloc.pf.views import MapViews
+
+    grid = BevGrid.from_config(cfg.bev)
+    warper = BevWarper(rec.camera, grid)
+    lanes, views = LaneDetector(cfg.lanes), MapViews(rec.load_map(), grid)
+    t = rec.timestamps[np.asarray(indices, int)]
+    g, _ = interpolate_poses(rec.groundtruth.t, rec.groundtruth.poses, t + offset)
+    e, _ = interpolate_poses(est.t, est.poses, t)
+    fig = Figure(figsize=(2.4 * len(t), 2.6))
+    for n, i in enumerate(indices):
+        bev = warper.warp(rec[int(i)].image)
+        grey = bev if bev.ndim == 2 else cv2.cvtColor(bev, cv2.COLOR_BGR2GRAY)
+        tile = np.repeat((0.5 * grey)[..., None], 3, axis=2) / 255.0
+        tile[lanes.mask(bev, warper.valid) > 0] = 1.0
+        at_gt, at_est = views.render(np.vstack([g[n], e[n]])) > 0.5
+        tile[at_gt] = 0.5 * tile[at_gt] + [0.0, 0.45, 0.0]
+        tile[at_est] = 0.5 * tile[at_est] + [0.45, 0.0, 0.45]
+        ax = fig.add_subplot(1, len(t), n + 1)
+        ax.imshow(tile.clip(0, 1), origin="upper")
+        ax.set_title(f"frame {int(i)}, {t[n] - rec.timestamps[0]:.1f} s\nGT {np.degrees(g[n, 2]):.0f}\u00b0, "
+                     f"estimate {np.degrees(e[n, 2]):.0f}\u00b0", fontsize=7)
+        ax.set_axis_off()
+    fig.suptitle("lane mask (white), map at the GT pose (green), at the estimate (magenta)", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    return [(int(i), float(t[n] - rec.timestamps[0]), float(g[n, 2]), float(e[n, 2])) for n, i in enumerate(indices)]
+
+
 def heading_by_window(est, gt, edges, offset: float = 0.0, exclude_y_below: float | None = 0.0) -> list[dict]:
     """Per window ``[edges[k], edges[k+1])`` (s from the estimate's first stamp): frames, heading MAE (rad)
     of ``est`` against ``gt`` read at estimate time + ``offset``, and the window's share of the absolute
@@ -236,6 +297,8 @@ if __name__ == "__main__":
     ap.add_argument("--image", metavar="CONFIG", help="also the image check with this pipeline config "
                     "(the recording's camera and map), on the camera frames, GT read at camera time + offset")
     ap.add_argument("--every", type=int, default=1, help="image check on every n-th frame")
+    ap.add_argument("--figure", metavar="PNG", help="with --image: the frames of the largest heading errors "
+                    "(1 s apart), lane mask against the map at the GT pose and at the estimate")
     ap.add_argument("--windows", help="comma-separated window edges, s from the estimate's start: the heading "
                     "error per window and its share of the whole (camera clock + --offset, GT y >= 0)")
     args = ap.parse_args()
@@ -249,8 +312,17 @@ if __name__ == "__main__":
         for w in heading_by_window(est, rec.groundtruth, [float(x) for x in args.windows.split(",")], args.offset):
             print(f"  {w['from_s']:5.1f}-{w['to_s']:5.1f} s: {w['n']:4d} frames, heading MAE {w['heading_mae_rad']:.3f} "
                   f"rad, {100 * w['share']:.0f} % of the error sum")
+    if args.figure and not args.image:
+        ap.error("--figure needs --image CONFIG (the BEV and lane settings)")
     if args.image:
         from fgloc.config import load_config
+        if args.figure:
+            worst = worst_heading_frames(est, rec.groundtruth, offset=args.offset)
+            frames = [int(np.argmin(np.abs(rec.timestamps - est.t[i]))) for i in worst]
+            for i, ts, hg, he in camera_vs_gt_figure(args.figure, rec, load_config(args.image), est, frames,
+                                                     args.offset):
+                print(f"frame {i} ({ts:.1f} s): GT heading {np.degrees(hg):.0f} deg, estimate {np.degrees(he):.0f}")
+            print(f"wrote {args.figure}")
         c = image_check(rec, load_config(args.image), args.offset, args.every)
         keep = c["gt"][:, 1] >= 0.0
         h, a = heading_where_image_agrees(est, c, keep), image_agreement(c, keep)

@@ -29,6 +29,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
+
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
@@ -92,8 +94,6 @@ def step_error_vs_pitch(traj, gt) -> tuple[float, float, float]:
     """KITTI: how the VO's per-frame forward error follows the camera's pitch in the world (the road grade
     under the car; from the 3-D ground truth): (correlation, % of the step per degree, pitch range deg).
     A flat-road BEV reads a road that tilts away from the car's plane at a wrong scale."""
-    import numpy as np
-
     from fgloc.geometry import between
     T = _tool("convert_kitti").read_poses(DATA / "kitti-odometry-01-clip" / "poses.txt")[:len(traj.t)]
     z = T[:, :3, 2]  # optical axis in the world (y down)
@@ -264,6 +264,12 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
                "where it does not |"), "|---|---|---|---|---|---|---|"]
         md += ["| " + " | ".join(r) + " |" for r in diag["rows"]]
         md += [""]
+        if diag.get("figure"):
+            md += [("The frames of the iSAM2 run's largest heading errors, at least 1 s apart (GT clock; "
+                    f"`camera_vs_gt_figure`; GT minus estimate heading): {diag['figure_frames']}. Each tile is "
+                    "the frame's lane mask (white) with the map's paint drawn at the GT pose (green) and at the "
+                    "estimate (magenta): whichever the white lies under is the pose the camera's view of the paint "
+                    "fits (with the calibrated camera)."), "", f"![{diag['figure']}]({diag['figure']})", ""]
     if mapping:
         md += mapping_lines(mapping)
     md += [
@@ -311,7 +317,20 @@ def main() -> None:
     ok = gq.gt_consistent(rec.groundtruth, rec.timestamps)
     check = gq.image_check(rec, load_config(REPO / "configs" / "duckietown.yaml"), duck["clock_offset_s"])
     agreement = gq.image_agreement(check, check["gt"][:, 1] >= 0.0)
-    diag = {"offset": duck["clock_offset_s"], "corr": duck["clock_corr"], "n_frames": len(ok),
+    isam2 = next((r for r in results if r["job"] == "duckietown" and r["backend"] == "isam2" and "error" not in r),
+                 None)
+    figure = {}
+    if isam2 is not None:
+        from fgloc.formats.trajectory import read_tum
+        est = read_tum(Path(isam2["out"]) / "trajectory.tum")
+        worst = gq.worst_heading_frames(est, rec.groundtruth, offset=duck["clock_offset_s"])
+        frames = [int(np.argmin(np.abs(rec.timestamps - est.t[i]))) for i in worst]
+        tiles = gq.camera_vs_gt_figure(DOCS / "duckietown_camera_vs_gt.png", rec,
+                                       load_config(REPO / "configs" / "duckietown.yaml"), est, frames,
+                                       duck["clock_offset_s"])
+        figure = {"figure": "duckietown_camera_vs_gt.png", "figure_frames": ", ".join(
+            f"{ts:.1f} s ({math.degrees(math.remainder(hg - he, math.tau)):+.0f} deg)" for _, ts, hg, he in tiles)}
+    diag = {**figure, "offset": duck["clock_offset_s"], "corr": duck["clock_corr"], "n_frames": len(ok),
             "image_judged": agreement["judged"], "image_agree": agreement["agree"],
             "image_offset_deg": agreement["offset_mae_deg"],
             "n_inconsistent": int((~ok).sum()),

@@ -136,3 +136,35 @@ def test_heading_by_window_splits_the_error_and_its_share():
     assert [x["n"] for x in w] == [50, 30]  # 8-10 s: GT y < 0
     assert w[0]["heading_mae_rad"] == pytest.approx(0.1) and w[1]["heading_mae_rad"] == pytest.approx(0.0)
     assert w[0]["share"] == pytest.approx(1.0) and w[1]["share"] == pytest.approx(0.0)
+
+
+def test_worst_heading_frames_picks_one_frame_per_bad_stretch():
+    """Two bad stretches (0.3 rad at 2-3 s, 0.2 rad at 6-6.5 s) and a worse one on GT y < 0 (not scored):
+    the two worst scored frames lie one in each stretch, at least min_gap_s apart, in time order."""
+    t = np.arange(0.0, 10.0, 0.05)
+    gt = Trajectory(t, np.column_stack([t, np.where(t > 8.5, -1.0, 1.0), np.zeros_like(t)]))
+    err = np.where((t >= 2) & (t < 3), 0.3 + 0.01 * (t - 2), 0.0) + np.where((t >= 6) & (t < 6.5), 0.2, 0.0)
+    err += np.where(t > 8.5, 1.0, 0.0)
+    est = Trajectory(t, gt.poses + np.column_stack([np.zeros((len(t), 2)), err]))
+    idx = _gq().worst_heading_frames(est, gt, k=2, min_gap_s=1.0)
+    assert len(idx) == 2 and idx[0] < idx[1]
+    assert 2.9 <= t[idx[0]] < 3.0 and 6.0 <= t[idx[1]] < 6.5
+    many = _gq().worst_heading_frames(est, gt, k=20, min_gap_s=1.0)
+    assert len(many) <= 10 and np.all(np.diff(t[many]) >= 1.0 - 1e-9) and t[many].max() <= 8.5
+    assert len(_gq().worst_heading_frames(est, gt, k=3, min_gap_s=0.1, exclude_y_below=None)) == 3
+
+
+def test_camera_vs_gt_figure_draws_the_frames_asked_for(sim_clip, tmp_path):
+    """The figure's tiles are the frames asked for, each with the GT and the estimate heading read at its time."""
+    from fgloc.config import load_config
+    rec = read_recording(sim_clip)
+    gt = rec.groundtruth
+    est = Trajectory(gt.t, gt.poses + [0.0, 0.0, np.radians(8.0)])
+    frames = [3, 20]
+    out = tmp_path / "fig.png"
+    tiles = _gq().camera_vs_gt_figure(out, rec, load_config(), est, frames)
+    assert out.is_file() and out.stat().st_size > 1000
+    assert [f for f, *_ in tiles] == frames
+    for f, ts, hg, he in tiles:
+        assert ts == pytest.approx(rec.timestamps[f] - rec.timestamps[0])
+        assert he - hg == pytest.approx(np.radians(8.0), abs=1e-6)
