@@ -47,6 +47,8 @@ odometry:
   pitch_monitor: true  # estimate the keyframe camera's own pitch error each step and, when its median over pitch_monitor_window steps passes pitch_monitor_deg, rebuild the BEV with the corrected pitch (a bump re-mounted the camera); needs estimate_tilt. Off where the BEV motion is not rigid for the camera (configs/duckietown.yaml: the estimate sits 6 deg off there and the correction loses the run)
   pitch_monitor_deg: 1.0  # pitch monitor: median pitch error that triggers, deg
   pitch_monitor_window: 20  # pitch monitor: VO steps in the median
+  pitch_monitor_z: 4.0  # pitch monitor: the median must also pass this many robust standard deviations of the window medians seen without a jump (vibration on a rough road swings it past pitch_monitor_deg; the first pitch_monitor_window medians are only learnt); 0 = pitch_monitor_deg alone
+  pitch_monitor_persist_s: 0.2  # pitch monitor: and stay past both for this long, s (0 = trigger at once)
   road_pitch: false  # fit, with each step's motion, the pitch of the road ahead against the camera that both frames share (a changing grade under the flat-road BEV stretches the step) and track it from step to step (configs/kitti.yaml); needs estimate_tilt
   road_pitch_prior_deg: 0.5  # road pitch: prior std at the start of a chain, deg
   road_pitch_walk_deg: 0.03  # road pitch: random walk of the grade, deg per square root of a metre driven

@@ -414,11 +414,35 @@ class PitchMonitor:
     averages out, a new mounting shows as a persistent offset. ``update(step)`` returns the correction
     (rad, to add to the camera's pitch: the median of the newest half-window) once the median of the
     last ``window`` estimates is beyond ``threshold_deg``, else None; after a correction it starts
-    afresh (the BEV has changed)."""
+    afresh (the BEV has changed).
 
-    def __init__(self, window: int = 20, threshold_deg: float = 1.0):
-        self.window, self.threshold = window, np.radians(threshold_deg)
+    On a rough road the body's vibration swings the window median past the threshold for a fraction
+    of a second, and each false correction rebuilds the BEV, restarts VO and, the BEV now being wrong,
+    provokes the next. Guards: with ``noise_z`` > 0 the median must also lie beyond ``noise_z`` robust
+    standard deviations of earlier window medians (the last ``history`` that did not trigger, each taken
+    in only ``window`` steps later, so that a jump is reported before its own rise counts as noise; until
+    ``window`` of them are in, nothing is reported: the first ``3 window`` steps only learn), it must stay
+    beyond that limit for ``persist_s`` seconds, and the newest half-window's median (the correction)
+    must be beyond it too. ``noise_z`` 0 and ``persist_s`` 0: the threshold alone."""
+
+    def __init__(self, window: int = 20, threshold_deg: float = 1.0, noise_z: float = 0.0, persist_s: float = 0.0,
+                 history: int = 200):
+        self.window, self.threshold, self.noise_z = window, np.radians(threshold_deg), float(noise_z)
+        self.persist_s = float(persist_s)
         self.samples: deque[float] = deque(maxlen=window)
+        self.medians: deque[float] = deque(maxlen=history)  # the noise: window medians that did not trigger
+        self._recent: deque[float] = deque()                # ... not yet old enough to count
+        self._beyond_since: float | None = None  # time of the first step of the current run beyond the limit
+
+    def limit(self) -> float:
+        """The median (rad) beyond which the pitch counts as off: the threshold, or the noise's ``noise_z``
+        robust standard deviations where that is larger."""
+        if self.noise_z <= 0:
+            return self.threshold
+        if len(self.medians) < self.window:
+            return np.inf  # still learning the noise
+        h = np.asarray(self.medians)
+        return max(self.threshold, self.noise_z * 1.4826 * float(np.median(np.abs(h - np.median(h)))))
 
     def update(self, step) -> float | None:
         if step is None or not step.ok or not np.isfinite(step.keyframe_pitch):
@@ -426,9 +450,20 @@ class PitchMonitor:
         self.samples.append(float(step.keyframe_pitch))
         if len(self.samples) < self.window:
             return None
-        if abs(np.median(self.samples)) < self.threshold:
+        median = float(np.median(self.samples))
+        if abs(median) < self.limit():
+            self._recent.append(median)
+            if len(self._recent) > self.window:
+                self.medians.append(self._recent.popleft())
+            self._beyond_since = None
             return None
+        if self._beyond_since is None:
+            self._beyond_since = float(step.t)
         # the window's median crosses once at least half of it is after a jump: the newest half is all after it
         correction = float(np.median(list(self.samples)[self.window // 2:]))
+        if step.t - self._beyond_since < self.persist_s or abs(correction) < self.limit():
+            return None  # not for long enough, or the newest half does not bear it out
         self.samples.clear()
+        self._recent.clear()      # the jump's own rise is not noise
+        self._beyond_since = None
         return correction

@@ -96,6 +96,12 @@ class OdometryConfig(Section):
         "(configs/duckietown.yaml: the estimate sits 6 deg off there and the correction loses the run)")
     pitch_monitor_deg: float = Field(1.0, gt=0, description="pitch monitor: median pitch error that triggers, deg")
     pitch_monitor_window: int = Field(20, ge=2, description="pitch monitor: VO steps in the median")
+    pitch_monitor_z: float = Field(
+        4.0, ge=0, description="pitch monitor: the median must also pass this many robust standard deviations of "
+        "the window medians seen without a jump (vibration on a rough road swings it past pitch_monitor_deg; "
+        "the first pitch_monitor_window medians are only learnt); 0 = pitch_monitor_deg alone")
+    pitch_monitor_persist_s: float = Field(
+        0.2, ge=0, description="pitch monitor: and stay past both for this long, s (0 = trigger at once)")
     road_pitch: bool = Field(
         False, description="fit, with each step's motion, the pitch of the road ahead against the camera that both "
         "frames share (a changing grade under the flat-road BEV stretches the step) and track it from step to step "

@@ -194,10 +194,45 @@ def test_pitch_monitor_reports_a_jump_not_vibration():
     rng = np.random.default_rng(3)
     mon = PitchMonitor(window=20, threshold_deg=1.0)
     def step(deg, ok=True):
-        return SimpleNamespace(ok=ok, keyframe_pitch=np.radians(deg))
+        return SimpleNamespace(ok=ok, keyframe_pitch=np.radians(deg), t=0.0)
     assert all(mon.update(step(v)) is None for v in rng.normal(0.0, 0.6, 300))
     assert mon.update(None) is None and mon.update(step(5.0, ok=False)) is None and mon.update(step(np.nan)) is None
     fired = [(k, mon.update(step(v))) for k, v in enumerate(rng.normal(2.0, 0.6, 60))]
     hits = [(k, d) for k, d in fired if d is not None]
     assert hits and hits[0][0] < 20 and abs(np.degrees(hits[0][1]) - 2.0) < 0.5
     assert len(mon.samples) < 20 or hits[-1][0] > hits[0][0]  # started afresh after reporting
+
+
+def _swinging_pitch(seed: int, n: int, mean: float = 0.0) -> np.ndarray:
+    """Keyframe pitch estimates (deg) on a rough road: a slow body swing (AR(1), 0.9 per step, 1.2 deg std)
+    plus 0.6 deg of white noise, around ``mean``."""
+    rng = np.random.default_rng(seed)
+    swing = np.zeros(n)
+    for k in range(1, n):
+        swing[k] = 0.9 * swing[k - 1] + rng.normal(0.0, 1.2 * np.sqrt(1 - 0.81))
+    return mean + swing + rng.normal(0.0, 0.6, n)
+
+
+def test_pitch_monitor_is_not_fooled_by_a_swinging_body_but_still_sees_a_jump():
+    """30 s at 30 steps/s of a slow swing that carries the 20-step median past 1 deg for a few steps at a
+    time: the threshold alone (noise_z 0, persist_s 0) reports a jump again and again, with the noise guard
+    and 0.2 s of persistence (the defaults) never; a 3 deg jump after it is still reported within 1 s.
+    (eval: on the simulator's hard preset the threshold alone rebuilt the BEV about 20 times in 30 s.)"""
+    from types import SimpleNamespace
+
+    values = np.r_[_swinging_pitch(0, 900), _swinging_pitch(100, 60, mean=3.0)]
+
+    def hits(mon):
+        out = []
+        for k, v in enumerate(values):
+            d = mon.update(SimpleNamespace(ok=True, keyframe_pitch=np.radians(v), t=k / 30.0))
+            if d is not None:
+                out.append((k, np.degrees(d)))
+        return out
+
+    plain = hits(PitchMonitor(window=20, threshold_deg=1.0))
+    guarded = hits(PitchMonitor(window=20, threshold_deg=1.0, noise_z=4.0, persist_s=0.2))
+    assert sum(k < 900 for k, _ in plain) >= 5
+    assert [k for k, _ in guarded if k < 900] == []
+    after = [(k - 900, d) for k, d in guarded if k >= 900]
+    assert after and after[0][0] <= 30 and abs(after[0][1] - 3.0) < 2.0  # the newest half-window still swings
