@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import re
 import tempfile
 import time
 import traceback
@@ -42,7 +41,7 @@ from fgloc.config import load_config
 from fgloc.faults import Fault, apply_faults, read_faults
 from fgloc.formats import FormatError
 from fgloc.formats.recording import ImageFolder, read_recording
-from fgloc.localizer import Localizer
+from fgloc.localizer import Localizer, event_kind
 from fgloc.sim import simulate
 
 REPO = Path(__file__).resolve().parents[1]
@@ -128,7 +127,7 @@ def score(res: dict, fault: dict, spec: str, kind: str, bound: float, score_lo: 
     s_end = float(np.interp(tb, res["t"], s))
     sig = np.sqrt(res["cov"][:, 0, 0] + res["cov"][:, 1, 1])
     before = sig[res["t"] < ta]
-    seen = Counter(re.match(r"[A-Za-z ]*", x).group().strip() for ev in res["events"].values() for x in ev)
+    seen = Counter(event_kind(x) for ev in res["events"].values() for x in ev)
     return {"detected": detected, "lost": bool(e.max() > max(1.0, 3 * bound)),
             "during": float(e[during].max()) if during.any() else np.nan,
             "after": float(e[after].max()) if after.any() else np.nan,

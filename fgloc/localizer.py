@@ -9,6 +9,7 @@ covariance back. One step per line, each stage an object made once from the conf
 """
 from __future__ import annotations
 
+import re
 import time
 from collections import defaultdict, deque
 from dataclasses import dataclass, field, replace
@@ -44,6 +45,11 @@ def make_backend(cfg: PipelineConfig, kind: str | None = None):
         from .backend.odometry_only import OdometryOnly
         return OdometryOnly(cfg.backend)
     raise ValueError(f"unknown back end {kind!r}: choose isam2, kalman or odometry")
+
+
+def event_kind(event: str) -> str:
+    """An event's kind: its text up to the first figure or colon ("camera pitch off by", "black frame")."""
+    return re.match(r"[A-Za-z ,'()-]*", event).group().strip(" ,")
 
 
 @dataclass

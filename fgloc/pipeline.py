@@ -1,12 +1,14 @@
 """Run the Localizer over a recording into a results folder: trajectory (TUM + covariance CSV, written
-and flushed frame by frame), the config used, and a summary. A run stopped by Ctrl-C or SIGTERM keeps
+and flushed frame by frame), the Localizer's events (events.csv, likewise), the config used, and a summary. A run stopped by Ctrl-C or SIGTERM keeps
 every frame processed so far and still writes its summary."""
 from __future__ import annotations
 
+import csv
 import logging
 import math
 import signal
 import time
+from collections import Counter
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -16,7 +18,7 @@ from tqdm import tqdm
 from .config import PipelineConfig
 from .formats.recording import Recording
 from .formats.trajectory import TrajectoryWriter, read_tum
-from .localizer import DEFAULT_START_SIGMA, Localizer
+from .localizer import DEFAULT_START_SIGMA, Localizer, event_kind
 from .results import write_run_files
 from .stamps import EVENT as CLOCK_EVENT
 
@@ -48,6 +50,28 @@ def start_of(rec: Recording, cfg: PipelineConfig) -> tuple[np.ndarray, np.ndarra
         log.warning("%s has no start_pose: using its first ground-truth pose", rec.root)
         return rec.groundtruth.poses[0], sigma
     raise ValueError(f"{rec.root / 'recording.yaml'}: no 'start_pose' (needed to start localisation)")
+
+
+class EventWriter:
+    """``events.csv``: one row per Localizer event (frame index, time, text), flushed as written, so
+    a long or killed run keeps what the localizer said about each frame (gaps, bad frames, a rebuilt
+    BEV, the PF relocalising, poses the back end refused)."""
+
+    def __init__(self, path: Path):
+        self.path = path
+
+    def __enter__(self):
+        self.f = self.path.open("w", newline="", encoding="utf-8")
+        self.w = csv.writer(self.f)
+        self.w.writerow(["frame", "t", "event"])
+        return self
+
+    def write(self, frame: int, t: float, event: str) -> None:
+        self.w.writerow([frame, f"{t:.6f}", event])
+        self.f.flush()
+
+    def __exit__(self, *exc):
+        self.f.close()
 
 
 SNAPSHOT_EVERY_S = 5.0  # particle clouds kept for the paper-style figure, one per this many seconds
@@ -90,12 +114,13 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
     stats = {"frames": 0, "skipped_frames": [], "vo_failed": 0, "pf_skipped": 0, "multimodal": 0,
              "non_finite": 0, "frame_errors": 0, "dropped": 0, "stale_frames": [],
              "interrupted": False}
+    kinds: Counter[str] = Counter()  # the Localizer's events by kind; each one is a row of events.csv
     snapshots, next_snap = [], -math.inf
     pf_sum, pf_n = np.zeros(3), 0  # the particle cloud's spread (vehicle frame) after each update: a running sum
     t_start = time.perf_counter()
     online = "online" if smooth else "trajectory"
     with TrajectoryWriter(out / f"{online}.tum", header=f"fgloc localize {rec.name} backend={loc.backend_kind}") as w, \
-            sigterm_as_interrupt():
+            EventWriter(out / "events.csv") as events, sigterm_as_interrupt():
         try:
             for frame in tqdm(rec.frames(0, n_total), total=n_total, disable=not progress, unit="frame",
                               desc=f"localize {rec.name}"):
@@ -105,6 +130,9 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
                     log.exception("frame %d (t=%.6f): the pipeline failed on it; skipped", frame.index, frame.t)
                     stats["frame_errors"] += 1
                     continue
+                for e in est.events:
+                    events.write(frame.index, est.t, e)
+                    kinds[event_kind(e)] += 1
                 if est.dropped:
                     log.warning("frame %d: %s", frame.index, "; ".join(est.events))
                     stats["dropped"] += 1
@@ -137,7 +165,7 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
     stats["skipped_frames"] = list(rec.skipped)
     summary = {"recording": str(rec.root), "backend": loc.backend_kind, **stats,
                "seconds": elapsed, "fps": stats["frames"] / elapsed if elapsed > 0 else math.nan,
-               "stage_ms": loc.timer.mean_ms()}
+               "stage_ms": loc.timer.mean_ms(), "events": dict(kinds.most_common())}
     if pf_n:  # the particle spread (the paper's Figure 9 quantities), mean over the updated frames
         summary["pf_spread"] = dict(zip(("longitudinal_m", "lateral_m", "heading_rad"), map(float, pf_sum / pf_n)))
     if snapshots:

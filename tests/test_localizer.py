@@ -210,3 +210,24 @@ def test_a_guess_across_a_turn_begun_in_a_gap_is_covered_only_with_the_curvature
         d2[k] = float(r @ np.linalg.solve(cov, r))
     assert d2[0.0] > 100.0
     assert d2[4.0] < 16.27
+
+
+def test_localize_keeps_every_event_in_events_csv(sim_clip, tmp_path):
+    """A blind spell (black frames) is reported frame by frame: each of the Localizer's events is a row of
+    events.csv (frame, time, text) and summary.json counts them by kind."""
+    import csv
+
+    from fgloc.faults import apply_faults
+    from fgloc.localizer import event_kind
+    faulty = apply_faults(sim_clip, tmp_path / "black", ["black:t=1.0,seconds=0.5"], progress=False)
+    out = tmp_path / "run"
+    out.mkdir()
+    summary = localize_recording(read_recording(faulty), load_config(), out, backend="isam2", progress=False)
+    with (out / "events.csv").open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    black = [r for r in rows if "black" in r["event"]]
+    assert len(black) >= 5 and all(0.9 <= float(r["t"]) - read_recording(faulty).timestamps[0] <= 1.6 for r in black)
+    counts = {}
+    for r in rows:
+        counts[event_kind(r["event"])] = counts.get(event_kind(r["event"]), 0) + 1
+    assert summary["events"] == counts and json.loads((out / "summary.json").read_text())["events"] == counts
