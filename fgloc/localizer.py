@@ -48,8 +48,8 @@ def make_backend(cfg: PipelineConfig, kind: str | None = None):
 
 
 def event_kind(event: str) -> str:
-    """An event's kind: its text up to the first figure or colon ("camera pitch off by", "black frame")."""
-    return re.match(r"[A-Za-z ,'()-]*", event).group().strip(" ,")
+    """An event's kind: its leading words, up to the first figure or sign ("camera pitch off by", "blurred")."""
+    return re.match(r"[A-Za-z ]*", event).group().strip()
 
 
 @dataclass
