@@ -153,8 +153,8 @@ class Localizer:
         self.clock = CaptureClock.from_config(config.monitor)  # stale frames after a stall: their capture time
         self._stamp: float | None = None  # the previous frame's stamp as given
         o = config.odometry  # a camera pitch that jumped (a bump): the BEV is rebuilt
-        self.pitch = (PitchMonitor(o.pitch_monitor_window, o.pitch_monitor_deg, o.pitch_monitor_z, o.pitch_monitor_persist_s)
-                      if o.pitch_monitor else None)
+        self.pitch = (PitchMonitor(o.pitch_monitor_window, o.pitch_monitor_deg, o.pitch_monitor_z,
+                                   o.pitch_monitor_persist_s) if o.pitch_monitor else None)
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
         b = config.backend
         self._motion = MotionFallback(b.odometry_fallback_xy, b.odometry_fallback_yaw,

@@ -1,6 +1,6 @@
 """Run the Localizer over a recording into a results folder: trajectory (TUM + covariance CSV, written
-and flushed frame by frame), the Localizer's events (events.csv, likewise), the config used, and a summary. A run stopped by Ctrl-C or SIGTERM keeps
-every frame processed so far and still writes its summary."""
+and flushed frame by frame), the Localizer's events (events.csv, likewise), the config used, and a
+summary. A run stopped by Ctrl-C or SIGTERM keeps every frame processed so far and still writes its summary."""
 from __future__ import annotations
 
 import csv
