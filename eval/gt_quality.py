@@ -204,17 +204,24 @@ def heading_where_image_agrees(est, check: dict, keep=None, max_offset: float = 
     return out
 
 
-def worst_heading_frames(est, gt, k: int = 6, min_gap_s: float = 1.0, offset: float = 0.0,
-                         exclude_y_below: float | None = 0.0) -> np.ndarray:
-    """Indices into ``est`` of up to ``k`` samples with the largest heading error against ``gt`` (read at
-    estimate time + ``offset``; GT y below ``exclude_y_below`` not scored), at least ``min_gap_s`` apart
-    (one per bad stretch), in time order."""
+def _heading_errors(est, gt, offset: float, exclude_y_below: float | None) -> tuple[np.ndarray, np.ndarray]:
+    """(|heading error| per estimate sample against ``gt`` read at estimate time + ``offset`` (rad), the
+    samples scored: GT there, and GT y not below ``exclude_y_below``)."""
     from fgloc.metrics import interpolate_poses
 
     g, ok = interpolate_poses(gt.t, gt.poses, est.t + offset)
     if exclude_y_below is not None:
         ok &= g[:, 1] >= exclude_y_below
-    e = np.where(ok, np.abs(wrap_angle(est.poses[:, 2] - g[:, 2])), -1.0)
+    return np.abs(wrap_angle(est.poses[:, 2] - g[:, 2])), ok
+
+
+def worst_heading_frames(est, gt, k: int = 6, min_gap_s: float = 1.0, offset: float = 0.0,
+                         exclude_y_below: float | None = 0.0) -> np.ndarray:
+    """Indices into ``est`` of up to ``k`` samples with the largest heading error against ``gt`` (read at
+    estimate time + ``offset``; GT y below ``exclude_y_below`` not scored), at least ``min_gap_s`` apart
+    (one per bad stretch), in time order."""
+    e, ok = _heading_errors(est, gt, offset, exclude_y_below)
+    e = np.where(ok, e, -1.0)
     picked: list[int] = []
     for i in np.argsort(-e, kind="stable"):
         if e[i] < 0 or len(picked) == k:
@@ -267,13 +274,8 @@ def heading_by_window(est, gt, edges, offset: float = 0.0, exclude_y_below: floa
     """Per window ``[edges[k], edges[k+1])`` (s from the estimate's first stamp): frames, heading MAE (rad)
     of ``est`` against ``gt`` read at estimate time + ``offset``, and the window's share of the absolute
     heading error summed over every scored frame (GT y below ``exclude_y_below`` not scored)."""
-    from fgloc.metrics import interpolate_poses
-
-    g, ok = interpolate_poses(gt.t, gt.poses, est.t + offset)
-    if exclude_y_below is not None:
-        ok &= g[:, 1] >= exclude_y_below
-    e = np.abs(wrap_angle(est.poses[ok, 2] - g[ok, 2]))
-    t = est.t[ok] - est.t[0]
+    e, ok = _heading_errors(est, gt, offset, exclude_y_below)
+    e, t = e[ok], est.t[ok] - est.t[0]
     out = []
     for a, b in zip(edges[:-1], edges[1:]):
         sel = (t >= a) & (t < b)

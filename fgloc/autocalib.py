@@ -450,8 +450,8 @@ class PitchMonitor:
         self.samples.append(float(step.keyframe_pitch))
         if len(self.samples) < self.window:
             return None
-        median = float(np.median(self.samples))
-        if abs(median) < self.limit():
+        median, limit = float(np.median(self.samples)), self.limit()
+        if abs(median) < limit:
             self._recent.append(median)
             if len(self._recent) > self.window:
                 self.medians.append(self._recent.popleft())
@@ -461,7 +461,7 @@ class PitchMonitor:
             self._beyond_since = float(step.t)
         # the window's median crosses once at least half of it is after a jump: the newest half is all after it
         correction = float(np.median(list(self.samples)[self.window // 2:]))
-        if step.t - self._beyond_since < self.persist_s or abs(correction) < self.limit():
+        if step.t - self._beyond_since < self.persist_s or abs(correction) < limit:
             return None  # not for long enough, or the newest half does not bear it out
         self.samples.clear()
         self._recent.clear()      # the jump's own rise is not noise
