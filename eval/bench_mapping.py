@@ -358,13 +358,14 @@ def main() -> None:
 
 
 def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int = 0,
-               reference: Path | None = None) -> dict | None:
+               reference: Path | None = None, camera: Path | None = None) -> dict | None:
     """The real Duckietown run: build with eval/mapping_duckietown.yaml and the calibrated camera; trajectory
     error vs GT before / after closure (GT with y < 0 excluded: watchtower error, see the data README) and
     the built paint's distance to the town map's paint. ``anchor_points`` N: also the build anchored by N
     nodes spread along the run (GT y >= 0), their built position paired with their GT position. Returns the
     figures (eval/realdata.py tabulates them), None without the data. ``reference``: a TUM trajectory the
-    nodes before / after closure are also scored against (vehicle frame; no y exclusion)."""
+    nodes before / after closure are also scored against (vehicle frame; no y exclusion). ``camera``: another
+    camera.yaml than configs/cameras/duckietown-autobot04.yaml."""
     data = Path(os.environ.get("FGLOC_DATA", REPO.parent / "shared" / "data")) / "duckietown-autobot04"
     if not data.is_dir():
         print(f"{data} is absent: no Duckietown figures")
@@ -373,7 +374,7 @@ def duckietown(cache: Path | None, overrides: list[str] = (), anchor_points: int
 
     cfg = load_config(REPO / "eval" / "mapping_duckietown.yaml", overrides)
     rec = dataclasses.replace(read_recording(data),
-                              camera=read_camera(REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"))
+                              camera=read_camera(camera or REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"))
     if cache is not None and cache.is_file():
         track = pickle.loads(cache.read_bytes())
     else:

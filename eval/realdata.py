@@ -5,8 +5,9 @@ real-data suite and writes the results table (markdown) and figures into ``docs/
 
 Steps:
 1. Duckietown (``$FGLOC_DATA/duckietown-autobot04``): a copy that uses the calibrated camera
-   ``configs/cameras/duckietown-autobot04.yaml`` (tools/with_camera.py), and one with the camera height
-   scaled by 0.21/0.236 (the BEV lane width is 0.236 m where the map says 0.21 m).
+   ``configs/cameras/duckietown-autobot04.yaml`` (tools/with_camera.py), one with the camera height
+   scaled by 0.21/0.236 (the BEV lane width is 0.236 m where the map says 0.21 m), and one with the camera
+   whose intrinsics were fitted too (``configs/cameras/duckietown-autobot04-rigid.yaml``).
 2. KITTI 01 clip: tools/convert_kitti.py into the workdir.
 3. Visual odometry drift against GT for both (``fgloc.odometry.dead_reckon`` + ``drift``; Duckietown
    scored without GT poses at y < 0), and for Duckietown the camera-to-GT clock offset where the VO's
@@ -42,6 +43,7 @@ DATA = Path(os.environ.get("FGLOC_DATA", REPO.parent / "shared" / "data"))
 DOCS = REPO / "docs" / "results" / "realdata"
 SUITE = REPO / "eval" / "suites" / "realdata.yaml"
 CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"
+CAMERA_RIGID = REPO / "configs" / "cameras" / "duckietown-autobot04-rigid.yaml"  # intrinsics fitted too
 HEIGHT_SCALE = 0.21 / 0.236  # map lane width / BEV lane width (eval/calib_report.py)
 TARGETS = {"lateral_mae_m": 0.05, "heading_mae_rad": 0.05, "longitudinal_rmse_m": 0.15, "max_error_m": 0.15}
 
@@ -58,7 +60,8 @@ def prepare(workdir: Path) -> dict[str, Path]:
     with_camera = _tool("with_camera").with_camera
     duck = DATA / "duckietown-autobot04"
     recs = {"duckietown": with_camera(duck, CAMERA, workdir / "duckietown-autobot04-cal"),
-            "duckietown-h089": with_camera(duck, CAMERA, workdir / "duckietown-autobot04-h089", HEIGHT_SCALE)}
+            "duckietown-h089": with_camera(duck, CAMERA, workdir / "duckietown-autobot04-h089", HEIGHT_SCALE),
+            "duckietown-rigid": with_camera(duck, CAMERA_RIGID, workdir / "duckietown-autobot04-rigid")}
     kitti = workdir / "kitti01"
     if not (kitti / "recording.yaml").is_file():
         _tool("convert_kitti").convert(DATA / "kitti-odometry-01-clip", kitti)
@@ -74,6 +77,7 @@ def vo_drift(recs: dict[str, Path]) -> list[dict]:
     for name, config, lengths, keep in [
             ("duckietown", "configs/duckietown.yaml", (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
             ("duckietown-h089", "configs/duckietown.yaml", (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
+            ("duckietown-rigid", "configs/duckietown.yaml", (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
             ("kitti01", "configs/kitti.yaml", (10.0, 20.0, 40.0), None)]:
         rec = read_recording(recs[name])
         cfg = load_config(REPO / config)
@@ -169,10 +173,11 @@ def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None =
     return rows
 
 
-# (label, overrides, shares the first run's VO + masks pass: its overrides change only the pose graph)
-MAPPING_RUNS = [("as configured", [], True), ("VO seed 1", ["odometry.seed=1"], False),
-                ("VO seed 2", ["odometry.seed=2"], False),
-                ("bridged steps as measured", ["mapping.odometry_bridge_sigma=[0,0]"], True)]
+# (label, overrides, shares the first run's VO + masks pass: its overrides change only the pose graph, camera)
+MAPPING_RUNS = [("as configured", [], True, None), ("VO seed 1", ["odometry.seed=1"], False, None),
+                ("VO seed 2", ["odometry.seed=2"], False, None),
+                ("bridged steps as measured", ["mapping.odometry_bridge_sigma=[0,0]"], True, None),
+                ("camera with fitted intrinsics (-rigid)", [], False, CAMERA_RIGID)]
 
 
 def mapping_lines(runs: list[tuple[str, dict]]) -> list[str]:
@@ -212,10 +217,14 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
           "0.25-0.45 m south of the bottom road: a watchtower error, see ../shared/data/README.md). Targets "
           f"(issue 11): lateral MAE < {TARGETS['lateral_mae_m']} m, heading MAE < {TARGETS['heading_mae_rad']} rad, "
           f"longitudinal RMSE < {TARGETS['longitudinal_rmse_m']} m, every scored frame within "
-          f"{TARGETS['max_error_m']} m. `duckietown-h089` = camera height x 0.21/0.236 (tools/with_camera.py --height-scale)."), "",
+          f"{TARGETS['max_error_m']} m. `duckietown-h089` = camera height x 0.21/0.236 (tools/with_camera.py --height-scale). "
+          "`duckietown-rigid` = the camera whose intrinsics (focal length, principal point, k1, k2) and roll were "
+          "fitted too, from the rigidity of the ground motion (`configs/cameras/duckietown-autobot04-rigid.yaml`, "
+          "`fgloc calibrate bev --intrinsics`, fgloc/rigidity.py)."), "",
           "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     md += ["| " + " | ".join(r) + " |" for r in localisation_rows(results)]
-    md += ["", ("`duckietown-seed1` / `duckietown-seed2`: the `duckietown` isam2 run with VO RANSAC seeds 1 and 2 "
+    md += ["", ("`duckietown-seed1` / `duckietown-seed2` (`duckietown-rigid-seed1` / `-seed2`): the `duckietown` "
+                "(`duckietown-rigid`) isam2 run with VO RANSAC seeds 1 and 2 "
                 "(`odometry.seed`, 0 above): how far one run's figures stand for the method.")]
     md += ["", "## Visual odometry drift against ground truth (dead reckoning from the start pose)", "",
            ("| recording | config | frames | failed steps | VO path m | segments m | translation drift % | "
@@ -341,8 +350,8 @@ def main() -> None:
     bench = _tool("bench_mapping", "eval")
     with tempfile.TemporaryDirectory() as tmp:  # the shared pass: tracked by the first run, read by the others
         shared = Path(tmp) / "duckietown-track.pkl"
-        mapping = [(label, bench.duckietown(shared if same else None, overrides))
-                   for label, overrides, same in MAPPING_RUNS]
+        mapping = [(label, bench.duckietown(shared if same else None, overrides, camera=camera))
+                   for label, overrides, same, camera in MAPPING_RUNS]
     print(f"wrote {write_readme(results, drift_rows, names, diag, mapping)}")
 
 

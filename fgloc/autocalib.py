@@ -322,7 +322,7 @@ def calibrate_from_motion(frames: Recording | Iterable, camera: CameraModel | No
                           max_frames: int | None = None, use_horizon: bool = True, iterations: int = 8,
                           tol: float = np.radians(0.005), max_rotation: float = np.radians(3.0),
                           motion: str = "affine", z_thresh: float = 2.5, seed: int = 0,
-                          progress: bool = False) -> CalibrationResult:
+                          progress: bool = False, pairs: list[PairTracks] | None = None) -> CalibrationResult:
     """Correct ``camera``'s mounting pitch and yaw from the motion seen in ``frames``.
 
     ``frames``: a Recording (its camera is the default) or an iterable of Frames / images. ``grid``: the
@@ -334,13 +334,15 @@ def calibrate_from_motion(frames: Recording | Iterable, camera: CameraModel | No
     steps. ``max_rotation`` (rad): largest yaw change of a pair that is still used. ``motion``: the BEV
     motion model, ``affine`` (6 dof, default: it also absorbs the first-order perspective error of a wrong
     pitch, so one step lands near the fixed point) or ``similarity`` (the paper's 4 dof; its pitch map has
-    slope about -0.4, hence the secant steps). Raises ValueError when no pair is usable.
+    slope about -0.4, hence the secant steps). ``pairs``: tracks already made (undistorted pixels of
+    ``camera``, as :func:`track_pairs` gives them); ``frames`` is then not read. Raises ValueError when no
+    pair is usable.
     """
     total = max_frames
     if isinstance(frames, Recording):
         camera = camera or frames.camera
         total = len(frames) if max_frames is None else min(max_frames, len(frames))
-        frames = frames.frames(stop=max_frames)
+        frames = frames.frames(stop=max_frames) if pairs is None else frames
     if camera is None:
         raise ValueError("calibrate_from_motion needs a camera (or a Recording)")
     if camera.extrinsics is None:
@@ -351,8 +353,9 @@ def calibrate_from_motion(frames: Recording | Iterable, camera: CameraModel | No
     grid = grid or default_grid(cam)
     cv2.setRNGSeed(seed)  # RANSAC inside OpenCV
     rng = np.random.default_rng(seed)
-    pairs = track_pairs(frames, cam, gap=gap, stride=stride, max_frames=max_frames, progress=progress,
-                        total=total)
+    if pairs is None:
+        pairs = track_pairs(frames, cam, gap=gap, stride=stride, max_frames=max_frames, progress=progress,
+                            total=total)
     if not pairs:
         raise ValueError("no trackable frame pairs (too few frames or no texture)")
     history: list[CalibrationStep] = []

@@ -442,8 +442,14 @@ def calibrate_bev(recording: Path = typer.Argument(..., help="recording folder")
                   config: Optional[Path] = typer.Option(None, "--config", "-c",
                                                         help="take the BEV region from this pipeline config "
                                                              "(default: scaled to the camera height)"),
+                  intrinsics: bool = typer.Option(False, "--intrinsics",
+                                                  help="also fit focal length, principal point, k1, k2 and roll "
+                                                       "from the rigidity of the ground motion (fgloc.rigidity)"),
                   set_: Optional[List[str]] = SetOpt, overwrite: bool = OverwriteOpt) -> None:
-    """Refine the camera mounting (pitch, yaw) from the vanishing point of road motion."""
+    """Refine the camera mounting (pitch, yaw) from the vanishing point of road motion.
+
+    With --intrinsics: vanishing point, then the rigidity fit, then the vanishing point again (the yaw
+    and height are invisible to the rigidity fit; the height stays as given)."""
     import numpy as np
 
     from .autocalib import calibrate_from_motion
@@ -458,9 +464,23 @@ def calibrate_bev(recording: Path = typer.Argument(..., help="recording folder")
         _fail(f"{out} already exists; pass --overwrite to replace it")
     rec = read_recording(recording)
     grid = BevGrid.from_config(load_config(config, set_ or []).bev) if config or set_ else None
+    rigid = None
     try:
-        result = calibrate_from_motion(rec, grid=grid, gap=gap, max_frames=max_frames, motion=motion,
-                                       use_horizon=not no_horizon, progress=True)
+        if not intrinsics:
+            result = calibrate_from_motion(rec, grid=grid, gap=gap, max_frames=max_frames, motion=motion,
+                                           use_horizon=not no_horizon, progress=True)
+        else:
+            from .rigidity import raw_pairs, refine_from_rigidity, undistort_pairs
+            n = len(rec) if max_frames is None else min(max_frames, len(rec))
+            raw = raw_pairs(rec.frames(stop=max_frames), rec.camera, gap=gap, progress=True, total=n)
+            first = calibrate_from_motion(rec, grid=grid, motion=motion, use_horizon=not no_horizon,
+                                          pairs=undistort_pairs(rec.camera, raw))
+            rigid = refine_from_rigidity(raw, first.camera)
+            typer.echo(rigid.summary())
+            result = calibrate_from_motion(rec, rigid.camera, grid=grid, motion=motion, use_horizon=False,
+                                           pairs=undistort_pairs(rigid.camera, raw))
+            e0, e1 = rec.camera.extrinsics, result.camera.extrinsics
+            result.pitch_correction, result.yaw_correction = e1.pitch - e0.pitch, e1.yaw - e0.yaw
     except ValueError as e:
         _fail(str(e))
     for h in result.history:
@@ -468,7 +488,9 @@ def calibrate_bev(recording: Path = typer.Argument(..., help="recording folder")
                    f"pairs {h.n_inliers}/{h.n_pairs}  spread {np.degrees(h.pitch_std):.2f}/{np.degrees(h.yaw_std):.2f} deg")
     typer.echo(result.summary())
     write_camera(result.camera, out, comment=(
-        f"fgloc calibrate bev {recording}: mounting pitch/yaw from the vanishing point of motion\n"
+        f"fgloc calibrate bev {recording}{' --intrinsics' if rigid else ''}: mounting pitch/yaw from the vanishing "
+        "point of motion\n"
+        + (f"{rigid.summary()}\n" if rigid else "") +
         f"correction pitch {np.degrees(result.pitch_correction):+.3f} deg, yaw {np.degrees(result.yaw_correction):+.3f} deg "
         f"({result.n_inliers}/{result.n_pairs} frame pairs)"))
     typer.echo(f"wrote {out}")

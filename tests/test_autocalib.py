@@ -40,7 +40,9 @@ def render(cam: CameraModel, poses: np.ndarray, seed: int = 0, far: float = 25.0
     """Grey frames of a flat textured world seen through ``cam`` (with its distortion) at vehicle poses."""
     tex, res, x0, y0 = ground_texture(seed)
     v, u = np.mgrid[0:cam.height, 0:cam.width].astype(np.float64)
-    und = cv2.undistortPoints(np.stack([u, v], -1).reshape(-1, 1, 2), cam.K, cam.dist, P=cam.K).reshape(-1, 2)
+    exact = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)  # the default stops 1 px off in corners
+    und = cv2.undistortPoints(np.stack([u, v], -1).reshape(-1, 1, 2), cam.K, cam.dist, P=cam.K,
+                              criteria=exact).reshape(-1, 2)
     g = np.column_stack([und, np.ones(len(und))]) @ np.linalg.inv(image_from_ground(cam)).T
     ok = g[:, 2] > 0
     xy = g[:, :2] / np.where(ok, g[:, 2], 1.0)[:, None]

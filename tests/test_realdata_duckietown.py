@@ -19,6 +19,7 @@ from conftest import REPO, data_path
 from typer.testing import CliRunner
 
 from fgloc.cli import app
+from fgloc.formats.camera import read_camera
 from fgloc.formats.recording import read_recording
 
 CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"
@@ -48,7 +49,9 @@ def test_with_camera_copy_uses_the_given_camera(tmp_path):
     rec, orig = read_recording(out), read_recording(src)
     assert len(rec) == len(orig) == 816
     assert rec.camera.extrinsics.z == pytest.approx(0.089, abs=1e-9)   # 0.10 m x 0.89
-    assert rec.camera.extrinsics.pitch == pytest.approx(0.3228539919016335, abs=1e-9)  # the calibrated pitch
+    shipped = read_camera(CAMERA)
+    assert rec.camera.extrinsics.pitch == pytest.approx(shipped.extrinsics.pitch, abs=1e-9)  # the calibrated pitch
+    assert np.allclose(rec.camera.K, shipped.K) and np.allclose(rec.camera.dist, shipped.dist)
     assert rec.map_path.resolve() == orig.map_path.resolve()
     assert np.array_equal(rec.timestamps, orig.timestamps)
     assert not any(p.is_file() and p.stat().st_size > 100_000 for p in out.iterdir())  # nothing copied
@@ -172,8 +175,11 @@ def test_realdata_suite_and_configs_load():
     from fgloc.suite import load_suite
     suite = load_suite(REPO / "eval" / "suites" / "realdata.yaml")
     assert [j["name"] for j in suite["jobs"]] == ["duckietown", "duckietown-h089", "duckietown-seed1",
-                                                  "duckietown-seed2"]
-    assert [j.get("set") for j in suite["jobs"][2:]] == [["odometry.seed=1"], ["odometry.seed=2"]]
+                                                  "duckietown-seed2", "duckietown-rigid", "duckietown-rigid-seed1",
+                                                  "duckietown-rigid-seed2"]
+    seeds = [["odometry.seed=1"], ["odometry.seed=2"]]
+    assert [j.get("set") for j in suite["jobs"][2:4]] == [j.get("set") for j in suite["jobs"][5:]] == seeds
+    assert suite["jobs"][4]["recording"].endswith("-rigid") and suite["jobs"][4]["backends"] == suite["jobs"][0]["backends"]
     assert all(j["eval"] == {"exclude_y_below": 0.0} for j in suite["jobs"])
     duck, kitti = load_config(CONFIG), load_config(REPO / "configs" / "kitti.yaml")
     assert (duck.bev.x_max - duck.bev.x_min) / duck.bev.resolution == pytest.approx(240, abs=1e-6)
