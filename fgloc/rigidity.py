@@ -182,8 +182,7 @@ def refine_from_rigidity(pairs: list[PairTracks], camera: CameraModel, *, below_
     th = fit.x
     ratio = camera.K[1, 1] / camera.K[0, 0]
     K = np.array([[th[0], 0.0, th[1]], [0.0, th[0] * ratio, th[2]], [0.0, 0.0, 1.0]])
-    dist = _Model(camera, th).dist if camera.dist.size <= 5 else np.concatenate([_Model(camera, th).dist,
-                                                                                  camera.dist[5:]])
+    dist = np.concatenate([_Model(camera, th).dist, camera.dist[5:]])  # a rational model's terms kept as given
     out = replace(camera, K=K, dist=dist).with_extrinsics(pitch=float(th[5]), roll=float(th[6]))
     return RigidityResult(out, dict(zip(PARAMS, map(float, th0))), dict(zip(PARAMS, map(float, th))), len(sel),
                           sum(len(a) for a, _ in sel), float(np.median(np.abs(r0))),

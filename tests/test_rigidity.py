@@ -48,6 +48,30 @@ def test_true_camera_is_a_fixed_point(pairs):
     assert abs(np.degrees(r.camera.extrinsics.pitch - TRUE.extrinsics.pitch)) < 0.2
 
 
+def test_cli_fits_intrinsics_and_mounting(tmp_path):
+    """``fgloc calibrate bev --intrinsics`` on a recording made with the wrong camera's file: the written
+    camera has the true focal length, principal point, pitch and yaw, and its comment keeps the fit."""
+    from typer.testing import CliRunner
+
+    from fgloc.cli import app
+    from fgloc.formats.camera import read_camera
+    from fgloc.formats.recording import RecordingWriter
+    w = RecordingWriter(tmp_path / "rec", wrong_camera().with_extrinsics(yaw=np.radians(2.0)))
+    for k, img in enumerate(render(TRUE, drive(40, step=0.12, weave=0.5))):
+        w.add(img, k / 30.0)
+    w.close()
+    out = tmp_path / "camera.yaml"
+    res = CliRunner().invoke(app, ["calibrate", "bev", str(tmp_path / "rec"), "--intrinsics", "--gap", "3",
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    cam = read_camera(out)
+    assert abs(cam.K[0, 0] / TRUE.K[0, 0] - 1) < 0.01
+    assert np.hypot(*(cam.K[:2, 2] - TRUE.K[:2, 2])) < 3.0
+    assert abs(np.degrees(cam.extrinsics.pitch - TRUE.extrinsics.pitch)) < 0.3
+    assert abs(np.degrees(cam.extrinsics.yaw - TRUE.extrinsics.yaw)) < 0.3
+    assert "rigidity fit on" in out.read_text()
+
+
 def test_too_few_pairs_are_refused(pairs):
     with pytest.raises(ValueError, match="frame pairs"):
         refine_from_rigidity(pairs[:5], TRUE)
