@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Iterable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -48,14 +48,19 @@ class RigidityResult:
     n_points: int              # ground tracks used
     median_px_before: float    # median |residual| per coordinate, px, with the input camera
     median_px_after: float
+    std: dict[str, float] = field(default_factory=dict)  # PARAMS standard errors (rad for angles): Gauss-Newton
+                                                         # at the fit, noise from the inliers' residual spread
 
     def summary(self) -> str:
         def fmt(d):
             return (f"fx {d['fx']:.1f} cx {d['cx']:.1f} cy {d['cy']:.1f} k1 {d['k1']:+.4f} k2 {d['k2']:+.4f} "
                     f"pitch {np.degrees(d['pitch']):.2f} roll {np.degrees(d['roll']):+.2f} deg")
+        se = self.std
+        err = (f"\n  std    fx {se['fx']:.1f} cx {se['cx']:.1f} cy {se['cy']:.1f} k1 {se['k1']:.4f} k2 {se['k2']:.4f} "
+               f"pitch {np.degrees(se['pitch']):.2f} roll {np.degrees(se['roll']):.2f} deg") if se else ""
         return (f"rigidity fit on {self.n_pairs} frame pairs, {self.n_points} ground tracks: median residual "
                 f"{self.median_px_before:.2f} -> {self.median_px_after:.2f} px\n  before {fmt(self.before)}\n"
-                f"  after  {fmt(self.after)}")
+                f"  after  {fmt(self.after)}{err}")
 
 
 def raw_pairs(frames: Iterable, camera: CameraModel, **kwargs) -> list[PairTracks]:
@@ -186,4 +191,17 @@ def refine_from_rigidity(pairs: list[PairTracks], camera: CameraModel, *, below_
     out = replace(camera, K=K, dist=dist).with_extrinsics(pitch=float(th[5]), roll=float(th[6]))
     return RigidityResult(out, dict(zip(PARAMS, map(float, th0))), dict(zip(PARAMS, map(float, th))), len(sel),
                           sum(len(a) for a, _ in sel), float(np.median(np.abs(r0))),
-                          float(np.median(np.abs(fit.fun))))
+                          float(np.median(np.abs(fit.fun))), dict(zip(PARAMS, map(float, _std(fit, loss_px)))))
+
+
+def _std(fit, loss_px: float) -> np.ndarray:
+    """Standard errors of the fitted parameters: ``s^2 (J^T J)^-1`` over the residuals within 3 ``loss_px``
+    (the robust loss gives the rest little weight), ``s`` their robust spread. Tracks are taken as
+    independent, which they are not quite (one pair's tracks share its motion): read these as a lower bound."""
+    r, J = fit.fun, fit.jac
+    inl = np.abs(r) < 3 * loss_px
+    s = 1.4826 * np.median(np.abs(r[inl]))
+    try:
+        return np.sqrt(np.diag(np.linalg.inv(J[inl].T @ J[inl]))) * s
+    except np.linalg.LinAlgError:
+        return np.full(J.shape[1], np.inf)

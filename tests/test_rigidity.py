@@ -42,6 +42,16 @@ def test_recovers_intrinsics_pitch_and_roll(pairs):
     assert r.median_px_after < 0.5 * r.median_px_before
 
 
+def test_standard_errors_say_when_straight_driving_cannot_see_the_focal_length(pairs):
+    """Weaving: fx within 1 px std and the error inside 3 std; straight: fx, cy and pitch trade off (the
+    motion of a stretched plane is still a translation), and the std says so."""
+    weave = refine_from_rigidity(pairs, wrong_camera())
+    straight = refine_from_rigidity(raw_pairs(render(TRUE, drive(40, step=0.12)), TRUE, gap=3, stride=2),
+                                    wrong_camera())
+    assert weave.std["fx"] < 1.0 and abs(weave.camera.K[0, 0] - TRUE.K[0, 0]) < 3 * weave.std["fx"] + 1.0
+    assert straight.std["fx"] > 10 * weave.std["fx"] and straight.std["pitch"] > 5 * weave.std["pitch"]
+
+
 def test_true_camera_is_a_fixed_point(pairs):
     r = refine_from_rigidity(pairs, TRUE)
     assert abs(r.camera.K[0, 0] / TRUE.K[0, 0] - 1) < 0.005

@@ -13,6 +13,7 @@
 # rigidity fit on 377 frame pairs, 8745 ground tracks: median residual 1.28 -> 1.19 px
 #   before fx 294.5 cx 309.4 cy 228.7 k1 -0.2264 k2 +0.0324 pitch 18.49 roll +0.00 deg
 #   after  fx 349.7 cx 324.1 cy 249.3 k1 -0.2159 k2 +0.0263 pitch 20.55 roll +1.54 deg
+#   std    fx 1.4 cx 1.0 cy 0.9 k1 0.0020 k2 0.0007 pitch 0.11 roll 0.06 deg
 # correction pitch -1.462 deg, yaw +1.561 deg (164/196 frame pairs)
 model: pinhole
 width: 640
