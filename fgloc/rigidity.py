@@ -152,13 +152,16 @@ def _select(pairs: list[PairTracks], camera: CameraModel, below_horizon_px: floa
 
 def refine_from_rigidity(pairs: list[PairTracks], camera: CameraModel, *, below_horizon_px: float = 60.0,
                          max_range_z: float = 8.0, ransac_z: float = 0.05, min_points: int = 12,
-                         loss_px: float = 1.0, max_nfev: int = 100) -> RigidityResult:
+                         loss_px: float = 1.0, max_nfev: int = 100, max_fx_rel_std: float = 0.02,
+                         max_angle_std_deg: float = 1.0, strict: bool = True) -> RigidityResult:
     """Fit PARAMS of ``camera`` to raw-pixel ``pairs`` (see the module docstring).
 
     Tracks are used where both ends lie ``below_horizon_px`` under the horizon and on ground nearer than
     ``max_range_z`` camera heights; ``ransac_z`` (camera heights) is the outlier threshold of the per-pair
     RANSAC, ``loss_px`` the scale of the robust loss. Raises ValueError when fewer than 10 pairs are usable
-    (standing still, no texture, or no mounting to build a ground plane from).
+    (standing still, no texture, or no mounting to build a ground plane from), and, with ``strict``, when the
+    motion did not determine the camera: fx's standard error over ``max_fx_rel_std`` of fx, or pitch's or
+    roll's over ``max_angle_std_deg`` (straight driving: fx, cy and pitch trade off; turns fix them).
     """
     if camera.extrinsics is None:
         raise ValueError("the rigidity fit needs the camera's mounting (height, pitch) as a starting point")
@@ -185,13 +188,19 @@ def refine_from_rigidity(pairs: list[PairTracks], camera: CameraModel, *, below_
     fit = least_squares(residuals, th0, x_scale=_SCALE, loss="soft_l1", f_scale=loss_px, diff_step=1e-4,
                         max_nfev=max_nfev)
     th = fit.x
+    std = dict(zip(PARAMS, map(float, _std(fit, loss_px))))
+    if strict and (std["fx"] > max_fx_rel_std * th[0]
+                   or np.degrees(max(std["pitch"], std["roll"])) > max_angle_std_deg):
+        raise ValueError(f"the motion does not determine the camera (fx {th[0]:.1f} +- {std['fx']:.1f} px, pitch "
+                         f"+- {np.degrees(std['pitch']):.2f} deg, roll +- {np.degrees(std['roll']):.2f} deg over "
+                         f"{len(sel)} frame pairs): drive through turns, on textured ground")
     ratio = camera.K[1, 1] / camera.K[0, 0]
     K = np.array([[th[0], 0.0, th[1]], [0.0, th[0] * ratio, th[2]], [0.0, 0.0, 1.0]])
     dist = np.concatenate([_Model(camera, th).dist, camera.dist[5:]])  # a rational model's terms kept as given
     out = replace(camera, K=K, dist=dist).with_extrinsics(pitch=float(th[5]), roll=float(th[6]))
     return RigidityResult(out, dict(zip(PARAMS, map(float, th0))), dict(zip(PARAMS, map(float, th))), len(sel),
                           sum(len(a) for a, _ in sel), float(np.median(np.abs(r0))),
-                          float(np.median(np.abs(fit.fun))), dict(zip(PARAMS, map(float, _std(fit, loss_px)))))
+                          float(np.median(np.abs(fit.fun))), std)
 
 
 def _std(fit, loss_px: float) -> np.ndarray:

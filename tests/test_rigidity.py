@@ -46,10 +46,12 @@ def test_standard_errors_say_when_straight_driving_cannot_see_the_focal_length(p
     """Weaving: fx within 1 px std and the error inside 3 std; straight: fx, cy and pitch trade off (the
     motion of a stretched plane is still a translation), and the std says so."""
     weave = refine_from_rigidity(pairs, wrong_camera())
-    straight = refine_from_rigidity(raw_pairs(render(TRUE, drive(40, step=0.12)), TRUE, gap=3, stride=2),
-                                    wrong_camera())
+    straight_pairs = raw_pairs(render(TRUE, drive(40, step=0.12)), TRUE, gap=3, stride=2)
+    straight = refine_from_rigidity(straight_pairs, wrong_camera(), strict=False)
     assert weave.std["fx"] < 1.0 and abs(weave.camera.K[0, 0] - TRUE.K[0, 0]) < 3 * weave.std["fx"] + 1.0
     assert straight.std["fx"] > 10 * weave.std["fx"] and straight.std["pitch"] > 5 * weave.std["pitch"]
+    with pytest.raises(ValueError, match="does not determine the camera"):  # strict (the default): refused
+        refine_from_rigidity(straight_pairs, wrong_camera())
 
 
 def test_true_camera_is_a_fixed_point(pairs):
