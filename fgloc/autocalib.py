@@ -175,11 +175,14 @@ def track_pairs(frames: Iterable, camera: CameraModel, gap: int = 4, stride: int
     return pairs
 
 
-def _undistort(camera: CameraModel, uv: np.ndarray) -> np.ndarray:
+def _undistort(camera: CameraModel, uv: np.ndarray, criteria: tuple | None = None) -> np.ndarray:
+    """Raw pixels -> undistorted pixels of ``camera`` (``criteria``: cv2.undistortPoints' iteration, None =
+    its default, 5 iterations)."""
     if not camera.has_distortion:
         return uv.astype(float)
+    extra = {} if criteria is None else {"criteria": criteria}
     return cv2.undistortPoints(uv.reshape(-1, 1, 2).astype(np.float64), camera.K, camera.dist,
-                               P=camera.K).reshape(-1, 2)
+                               P=camera.K, **extra).reshape(-1, 2)
 
 
 def _normalised(camera: CameraModel, uv: np.ndarray) -> np.ndarray:

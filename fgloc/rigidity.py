@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 from scipy.optimize import least_squares
 
-from .autocalib import PairTracks, track_pairs
+from .autocalib import PairTracks, _undistort, track_pairs
 from .camera import horizon_row, vehicle_from_camera
 from .formats.camera import CameraModel
 
@@ -70,13 +70,7 @@ def raw_pairs(frames: Iterable, camera: CameraModel, **kwargs) -> list[PairTrack
 
 def undistort_pairs(camera: CameraModel, pairs: list[PairTracks]) -> list[PairTracks]:
     """Raw-pixel tracks -> undistorted pixels of ``camera`` (the input of :mod:`fgloc.autocalib`)."""
-    if not camera.has_distortion:
-        return pairs
-
-    def und(uv):
-        return cv2.undistortPoints(uv.reshape(-1, 1, 2).astype(np.float64), camera.K, camera.dist,
-                                   P=camera.K, criteria=_EXACT).reshape(-1, 2)
-    return [PairTracks(p.k0, p.k1, und(p.u0), und(p.u1)) for p in pairs]
+    return [PairTracks(p.k0, p.k1, _undistort(camera, p.u0, _EXACT), _undistort(camera, p.u1, _EXACT)) for p in pairs]
 
 
 class _Model:
