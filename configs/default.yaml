@@ -83,6 +83,7 @@ pf:
   temperature: 0.02  # likelihood exp(-d / temperature), d in [0, 1]
   blur_m: 0.05  # Gaussian blur of map and mask before comparing, m
   chamfer_truncate_m: 0.5  # chamfer: distance at which a miss stops costing more, m
+  paint_classes: null  # chamfer by paint class: each class's map paint (map labels) is matched only to the observed paint of its lane colours, e.g. white and yellow apart, which tells a lane from its mirror image (the oncoming lane); needs a map with paint labels (map.yaml 'labels' or labels.png); null: one class
   min_paint_fraction: 0.005  # skip the update when less than this fraction of seen BEV pixels is paint
   motion_noise_scale: 1.5  # predict noise = this x the VO step's std
   motion_noise_min: [0.03, 0.015, 0.005]  # per-step noise floor (forward m, left m, yaw rad)
@@ -191,7 +192,7 @@ monitor:
   detect_occluders: true  # treat a large textureless region of the road ahead as an occluder (kept out of VO, no PF update that frame); false where the floor itself is plain (configs/duckietown.yaml: 79 of 816 real frames were flagged)
   no_paint_s: 3.0  # log when no lane paint has been seen for this long (the PF coasts on odometry) and again when paint is back; the simulated lap has natural stretches of 2 s)
   gated_run: 5  # this many PF poses in a row refused by the back end's gate (inconsistent with the odometry) are logged as a map / lane-mask disagreement (single refusals happen on clean laps)
-  stale_frames: false  # re-time stale frames (fgloc.stamps.CaptureClock): after a stall in the stamps, frames whose image changed no more than usual were taken before it and get the previous time + one frame interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off: on that run the re-timed 0.76 / 0.92 s gaps, which VO cannot match across, lost the iSAM2 run on 3 of 3 PF seeds; with backend.odometry_fallback_curvature 4 it held on PF seeds 0-2 but was lost on VO seed 1 (README)
+  stale_frames: false  # re-time stale frames (fgloc.stamps.CaptureClock): after a stall in the stamps, frames whose image changed no more than usual were taken before it and get the previous time + one frame interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off by default; on in configs/duckietown.yaml with pf.paint_classes and backend.odometry_fallback_curvature 4 (with one paint class the re-timed 0.76 / 0.92 s gaps lost that run in the oncoming lane: README)
   stall_factor: 3.0  # a stamp step over this many median frame intervals is a stall
   stale_change_factor: 2.0  # an image change (mean grey difference of 80x60 thumbnails) over this many times the median change is motion: ends a stale run, and a stall followed by it was a real capture gap
   stale_max_frames: 5  # at most this many stale frames after one stall (Duckietown: 3; a jump the change measure misses re-times at most this many fresh frames)

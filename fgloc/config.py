@@ -132,6 +132,13 @@ class OdometryConfig(Section):
     seed: int = Field(0, description="RANSAC random seed")
 
 
+class PaintClass(Section):
+    """One paint class of ``pf.paint_classes``: lane-mask colours (LaneDetector preset names) and map labels."""
+
+    colours: list[str] = Field(..., min_length=1, description="lane-mask colours of this class, e.g. [white, red]")
+    labels: list[int] = Field(..., min_length=1, description="map label values of this class, e.g. [1, 3]")
+
+
 class ParticleConfig(Section):
     """Particle-filter measurement front end: map views, chamfer or HOG similarity, MCL with recovery."""
 
@@ -156,6 +163,10 @@ class ParticleConfig(Section):
     temperature: float = Field(0.02, gt=0, description="likelihood exp(-d / temperature), d in [0, 1]")
     blur_m: float = Field(0.05, ge=0, description="Gaussian blur of map and mask before comparing, m")
     chamfer_truncate_m: float = Field(0.5, gt=0, description="chamfer: distance at which a miss stops costing more, m")
+    paint_classes: list[PaintClass] | None = Field(
+        None, description="chamfer by paint class: each class's map paint (map labels) is matched only to the "
+        "observed paint of its lane colours, e.g. white and yellow apart, which tells a lane from its mirror image "
+        "(the oncoming lane); needs a map with paint labels (map.yaml 'labels' or labels.png); null: one class")
     min_paint_fraction: float = Field(
         0.005, ge=0, description="skip the update when less than this fraction of seen BEV pixels is paint")
     motion_noise_scale: float = Field(1.5, ge=0, description="predict noise = this x the VO step's std")
@@ -357,9 +368,9 @@ class MonitorConfig(Section):
     stale_frames: bool = Field(
         False, description="re-time stale frames (fgloc.stamps.CaptureClock): after a stall in the stamps, frames "
         "whose image changed no more than usual were taken before it and get the previous time + one frame "
-        "interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off: on that "
-        "run the re-timed 0.76 / 0.92 s gaps, which VO cannot match across, lost the iSAM2 run on 3 of 3 PF seeds; "
-        "with backend.odometry_fallback_curvature 4 it held on PF seeds 0-2 but was lost on VO seed 1 (README)")
+        "interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off by default; "
+        "on in configs/duckietown.yaml with pf.paint_classes and backend.odometry_fallback_curvature 4 (with one "
+        "paint class the re-timed 0.76 / 0.92 s gaps lost that run in the oncoming lane: README)")
     stall_factor: float = Field(3.0, gt=1, description="a stamp step over this many median frame intervals is a stall")
     stale_change_factor: float = Field(
         2.0, gt=1, description="an image change (mean grey difference of 80x60 thumbnails) over this many times the "
@@ -439,6 +450,8 @@ def config_to_yaml(cfg: BaseModel, with_docs: bool = True) -> str:
                 lines.append(f"{indent}{name}:")
                 emit(value, indent + "  ")
             else:
+                if isinstance(value, list) and value and isinstance(value[0], BaseModel):  # e.g. pf.paint_classes
+                    value = [v.model_dump() for v in value]
                 dumped = yaml.safe_dump({name: value}, default_flow_style=True, width=1000).strip()
                 dumped = dumped[1:-1] if dumped.startswith("{") else dumped
                 note = f"  # {finfo.description}" if with_docs and finfo.description else ""

@@ -198,11 +198,24 @@ class LaneDetector:
     def mask(self, bev: np.ndarray, valid: np.ndarray | None = None, regions: np.ndarray | None = None) -> np.ndarray:
         """uint8 (H, W) 0/255: paint of any of ``colours`` in the BEV, 0 outside the ROI / valid region
         (``regions``: see :meth:`masks`)."""
-        masks = list(self.masks(bev, valid, self.colours, regions).values())
-        out = masks[0]
-        for m in masks[1:]:
-            out = cv2.bitwise_or(out, m)
-        return out
+        return union(self.masks(bev, valid, self.colours, regions), self.colours)
+
+    def class_masks(self, bev: np.ndarray, valid: np.ndarray | None, classes: list[list[str]]
+                    ) -> tuple[np.ndarray, list[np.ndarray]]:
+        """(:meth:`mask`, one mask per class of colours), from one pass over the colours."""
+        unknown = sorted({c for cl in classes for c in cl} - set(self.colours))
+        if unknown:
+            raise ValueError(f"paint classes name colours {unknown} the lane preset does not have ({self.colours})")
+        per = self.masks(bev, valid, self.colours)
+        return union(per, self.colours), [union(per, cl) for cl in classes]
+
+
+def union(masks: dict[str, np.ndarray], colours: list[str]) -> np.ndarray:
+    """The 0/255 masks of ``colours`` OR-ed into one."""
+    out = masks[colours[0]]
+    for c in colours[1:]:
+        out = cv2.bitwise_or(out, masks[c])
+    return out
 
 
 def fit_line(mask: np.ndarray, cols: tuple[int, int], where: np.ndarray | None = None,

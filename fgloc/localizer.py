@@ -194,7 +194,11 @@ class Localizer:
         self._seen_t = t
         bev = self.warper.warp(frame)                                           # undistort + warp to BEV
         self.timer.lap("bev")
-        mask = self.lanes.mask(bev, self.warper.valid)                          # lane paint
+        classes = [c.colours for c in self.config.pf.paint_classes or []]
+        if classes:                                                             # lane paint, by class
+            mask, class_masks = self.lanes.class_masks(bev, self.warper.valid, classes)
+        else:                                                                   # lane paint
+            mask, class_masks = self.lanes.mask(bev, self.warper.valid), None
         self.timer.lap("lanes")
         gray = bev if bev.ndim == 2 else cv2.cvtColor(bev, cv2.COLOR_BGR2GRAY)
         occluder = None if check.occluded is None else self.vo.keep_out(self.warper.warp(check.occluded.view(np.uint8)))
@@ -211,7 +215,8 @@ class Localizer:
         self.timer.lap("predict")
         prior = self.pf.estimate()                                              # cloud before this mask
         health = self._health()
-        pf_est = self.pf.update(mask, self.warper.valid) if occluder is None else prior  # HOG weights, resampling
+        pf_est = (self.pf.update(mask, self.warper.valid, class_masks) if occluder is None  # weights, resampling
+                  else prior)
         self.timer.lap("pf")
         if pf_est.updated and pf_est.settled and not pf_est.multimodal:         # PF cloud -> pose factor
             for b in self._backends():

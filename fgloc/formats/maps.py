@@ -6,7 +6,7 @@ pixel centres (the OpenCV ``remap`` convention); row 0 is the top edge (largest 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import cv2
@@ -27,6 +27,14 @@ class LaneMap:
     path: Path | None = None     # folder it was read from
     routes: dict[str, "Route"] = field(default_factory=dict)  # fgloc extension: driveable routes
     road: np.ndarray | None = None  # fgloc extension: (H, W) uint8 road surface, 255 = asphalt, same grid
+    labels: np.ndarray | None = None  # fgloc extension: (H, W) uint8 paint class per pixel (0 none), same grid
+
+    def paint_of(self, labels: list[int]) -> "LaneMap":
+        """This map with only the paint whose class is in ``labels`` (needs :attr:`labels`)."""
+        if self.labels is None:
+            raise ValueError(f"the map {self.path} has no paint classes (map.yaml 'labels' or labels.png)")
+        keep = np.isin(self.labels, labels)
+        return replace(self, image=np.where(keep, self.image, 0).astype(np.uint8))
 
     @property
     def height(self) -> int:
@@ -102,8 +110,10 @@ def read_map(path: str | Path) -> LaneMap:
         vpath = yml.parent / require(d, "vector", yml, str)
         features = _read_geojson(vpath)
     routes = _read_routes(yml.parent / require(d, "routes", yml, str)) if d.get("routes") else {}
-    road = _read_road(yml, require(d, "road", yml, str), img.shape) if d.get("road") else None
-    return LaneMap(img, float(res), (origin[0], origin[1]), features, yml.parent, routes, road)
+    road = _read_layer(yml, require(d, "road", yml, str), img.shape) if d.get("road") else None
+    labels_name = d.get("labels") or ("labels.png" if (yml.parent / "labels.png").is_file() else None)
+    labels = _read_layer(yml, labels_name, img.shape, "labels") if labels_name else None
+    return LaneMap(img, float(res), (origin[0], origin[1]), features, yml.parent, routes, road, labels)
 
 
 def _read_gray(yml: Path, field: str, name: str, what: str) -> np.ndarray:
@@ -117,12 +127,12 @@ def _read_gray(yml: Path, field: str, name: str, what: str) -> np.ndarray:
     return img
 
 
-def _read_road(yml: Path, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    """Optional road-surface raster (fgloc extension): 8-bit grayscale on the lane raster's grid."""
-    road = _read_gray(yml, "road", name, "road image")
+def _read_layer(yml: Path, name: str, shape: tuple[int, ...], field: str = "road") -> np.ndarray:
+    """Optional raster on the lane raster's grid (fgloc extensions: ``road`` surface, paint ``labels``)."""
+    road = _read_gray(yml, field, name, f"{field} image")
     path = yml.parent / name
     if road.shape != shape:
-        raise FormatError(yml, f"field 'road': {path.name} is {road.shape[1]}x{road.shape[0]} px but the "
+        raise FormatError(yml, f"field '{field}': {path.name} is {road.shape[1]}x{road.shape[0]} px but the "
                                f"lane image is {shape[1]}x{shape[0]}; they must share one grid")
     return road
 

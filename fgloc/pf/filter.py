@@ -96,7 +96,11 @@ class ParticleFilter:
         self.grid = grid
         self.rng = np.random.default_rng(seed)
         self.hog_params = HogParams(cfg.hog_cell, cfg.hog_block, cfg.hog_bins)
-        self._views: dict[bytes | None, MapViews] = {}
+        self._views: dict[tuple[int, bytes | None], MapViews] = {}
+        # paint classes (pf.paint_classes): one map per class, each class's paint matched to its own colours
+        self.class_maps = [lane_map.paint_of(c.labels) for c in cfg.paint_classes or []]
+        if self.class_maps and cfg.similarity != "chamfer":
+            raise ValueError("pf.paint_classes needs pf.similarity chamfer")
         self.views = self._views_for(valid)
         self.similarity = make_similarity(cfg.similarity, self.hog_params, min(self.views.pixel_size),
                                           cfg.chamfer_truncate_m)
@@ -114,11 +118,13 @@ class ParticleFilter:
         self._track = _TrackSampler(lane_map)
 
     # -- set-up ------------------------------------------------------------------------------------
-    def _views_for(self, valid: np.ndarray | None) -> MapViews:
-        """Map views for this camera-seen mask (cached: the mask is the same every frame)."""
-        key = None if valid is None else np.packbits(np.asarray(valid, bool)).tobytes()
+    def _views_for(self, valid: np.ndarray | None, paint_class: int = -1) -> MapViews:
+        """Map views for this camera-seen mask (cached: the mask is the same every frame); ``paint_class`` k:
+        of ``class_maps[k]`` only (-1: all paint)."""
+        key = (paint_class, None if valid is None else np.packbits(np.asarray(valid, bool)).tobytes())
         if key not in self._views:
-            self._views[key] = MapViews(self.map, self.grid, tuple(self.cfg.view_shape), valid, self.cfg.blur_m)
+            lane_map = self.map if paint_class < 0 else self.class_maps[paint_class]
+            self._views[key] = MapViews(lane_map, self.grid, tuple(self.cfg.view_shape), valid, self.cfg.blur_m)
         return self._views[key]
 
     def init(self, pose, sigma) -> None:
@@ -191,13 +197,31 @@ class ParticleFilter:
         log.info("particle filter: %.2f s gap, cloud moved on %.1f m along the routes", dt, dist)
 
     # -- measurement -------------------------------------------------------------------------------
-    def distances(self, mask: np.ndarray, poses: np.ndarray | None = None, valid: np.ndarray | None = None) -> np.ndarray:
-        """Distance in [0, ~1] between the observed mask and each pose's map view (default: the particles)."""
+    def distances(self, mask: np.ndarray, poses: np.ndarray | None = None, valid: np.ndarray | None = None,
+                  class_masks: list[np.ndarray] | None = None) -> np.ndarray:
+        """Distance in [0, ~1] between the observed mask and each pose's map view (default: the particles).
+        With paint classes and ``class_masks`` (one observed mask per class, in ``pf.paint_classes`` order)
+        the chamfer of every class's map paint to the same class's observed paint, pooled over all paint."""
+        poses = self.poses if poses is None else np.asarray(poses, float).reshape(-1, 3)
+        if self.class_maps and class_masks is not None:
+            return self._class_distances(class_masks, poses, valid)
         views = self._views_for(valid) if valid is not None else self.views
         obs = self.similarity.prepare(views.observe(mask))
-        poses = self.poses if poses is None else np.asarray(poses, float).reshape(-1, 3)
         return np.concatenate([self.similarity.distance(obs, views.render(poses[i:i + _CHUNK]))
                                for i in range(0, len(poses), _CHUNK)])
+
+    def _class_distances(self, class_masks: list[np.ndarray], poses: np.ndarray, valid) -> np.ndarray:
+        if len(class_masks) != len(self.class_maps):
+            raise ValueError(f"{len(class_masks)} class masks for {len(self.class_maps)} paint classes")
+        cost, paint = np.zeros(len(poses)), np.zeros(len(poses))
+        for k, m in enumerate(class_masks):
+            views = self._views_for(valid, k)
+            dt = self.similarity.prepare(views.observe(m))  # an empty class: every view paint of it costs 1
+            for i in range(0, len(poses), _CHUNK):
+                v = views.render(poses[i:i + _CHUNK]).reshape(-1, dt.size)
+                cost[i:i + _CHUNK] += v @ dt
+                paint[i:i + _CHUNK] += v.sum(axis=1)
+        return np.where(paint > 1e-3, cost / np.maximum(paint, 1e-6), 1.0)
 
     def paint_fraction(self, mask: np.ndarray, valid: np.ndarray | None) -> float:
         """Share of seen BEV pixels that are paint, after a 3x3 opening so that speckle noise (a mask of
@@ -209,7 +233,8 @@ class ParticleFilter:
         v = np.asarray(valid, bool)
         return float((m & v).sum() / max(v.sum(), 1))
 
-    def update(self, mask: np.ndarray, valid: np.ndarray | None = None) -> PfEstimate:
+    def update(self, mask: np.ndarray, valid: np.ndarray | None = None,
+               class_masks: list[np.ndarray] | None = None) -> PfEstimate:
         """Weight the particles by how well their map views match ``mask`` (BEV, uint8 0/255).
 
         A mask with (almost) no paint skips the update: the cloud keeps spreading with the motion noise.
@@ -223,7 +248,7 @@ class ParticleFilter:
             raise ValueError(f"mask shape {np.shape(mask)} != BEV grid shape {self.grid.shape}")
         if self.paint_fraction(mask, valid) < self.cfg.min_paint_fraction:
             return self.estimate(updated=False, best_score=float("nan"))
-        d = self.distances(mask, valid=valid)
+        d = self.distances(mask, valid=valid, class_masks=class_masks)
         best = float(1.0 - d.min())
         self.weights = _reweight(self.weights, d, self.cfg.temperature)
         est = self.estimate(updated=True, best_score=best)
@@ -239,7 +264,7 @@ class ParticleFilter:
         self._dense_updates += 1
         self.poses, self.weights = self._settle(self.poses, self.weights, self._dense_updates, est.n_eff)
         if self._challenger is not None:
-            est = self._challenge(mask, valid, best, bad, est)
+            est = self._challenge(mask, valid, best, bad, est, class_masks)
         elif self.cfg.recovery and self._bad >= self.cfg.recovery_patience:
             self._recover()
         lim = self.cfg.fuse_max_spread_m
@@ -261,10 +286,10 @@ class ParticleFilter:
         idx = systematic_resample(weights, m, self.rng)
         return poses[idx], np.full(m, 1.0 / m)
 
-    def _challenge(self, mask, valid, best: float, bad: bool, est: PfEstimate) -> PfEstimate:
+    def _challenge(self, mask, valid, best: float, bad: bool, est: PfEstimate, class_masks=None) -> PfEstimate:
         """Update the challenger cloud; adopt it, drop it, or keep it for the next update."""
         c = self._challenger
-        d = self.distances(mask, c["poses"], valid)
+        d = self.distances(mask, c["poses"], valid, class_masks)
         c_best = float(1.0 - d.min())
         c["weights"] = _reweight(c["weights"], d, self.cfg.temperature)
         c["updates"] += 1

@@ -1,0 +1,112 @@
+"""Paint classes (pf.paint_classes): white and yellow scored apart tell a lane from its mirror image, the
+oncoming lane, which one binary mask cannot; the map's labels raster (fgloc extension) and its reading."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from fgloc.bev import BevGrid
+from fgloc.config import LaneConfig, ParticleConfig, config_to_yaml, load_config
+from fgloc.formats import FormatError
+from fgloc.formats.maps import LaneMap, read_map
+from fgloc.lanes import LaneDetector, union
+from fgloc.pf.filter import ParticleFilter
+
+GRID = BevGrid(0.1, 0.6, 0.3, 0.005)
+CLASSES = [{"colours": ["white"], "labels": [1]}, {"colours": ["yellow"], "labels": [2]}]
+TRUE = np.array([1.0, -0.15, 0.0])    # in the right lane (driving +x): yellow centre line on its left
+MIRROR = np.array([1.0, 0.15, 0.0])   # the oncoming lane's centre, same heading: white on its left
+
+
+def two_lane_road() -> LaneMap:
+    """A straight road along x: white edges at y = +-0.3 m, a yellow centre line at y = 0 (0.005 m/px)."""
+    res = 0.005
+    img = np.zeros((200, 600), np.uint8)        # x 0..3 m, y -0.5..0.5 m
+    labels = np.zeros_like(img)
+    m = LaneMap(img, res, (0.0, -0.5))
+    for y, label in ((0.3, 1), (0.0, 2), (-0.3, 1)):
+        row = int(round(m.world_to_pixel(np.array([[0.0, y]]))[0, 1]))
+        img[row - 4:row + 5] = 255
+        labels[row - 4:row + 5] = label
+    m.labels = labels
+    return m
+
+
+def observed(pose_y: float) -> dict[str, np.ndarray]:
+    """BEV masks per colour of the road above, seen from lane centre ``pose_y`` with heading 0."""
+    H, W = GRID.shape
+    rows, cols = np.mgrid[0:H, 0:W]
+    y = GRID.pixel_to_vehicle(np.stack([cols, rows], -1))[..., 1] + pose_y  # map y of every BEV pixel
+    band = lambda c: (np.abs(y - c) < 0.0225).astype(np.uint8) * 255  # noqa: E731
+    return {"white": np.maximum(band(0.3), band(-0.3)), "yellow": band(0.0)}
+
+
+def pf(**kw) -> ParticleFilter:
+    return ParticleFilter(ParticleConfig(view_shape=(50, 60), blur_m=0.005, chamfer_truncate_m=0.2, **kw),
+                          two_lane_road(), GRID)
+
+
+def test_a_binary_mask_cannot_tell_the_lane_from_its_mirror_but_the_classes_can():
+    obs = observed(TRUE[1])
+    binary = union(obs, ["white", "yellow"])
+    d = pf().distances(binary, np.array([TRUE, MIRROR]))
+    assert abs(d[0] - d[1]) < 0.01                          # the mirror image fits as well
+    f = pf(paint_classes=CLASSES)
+    dc = f.distances(binary, np.array([TRUE, MIRROR]), class_masks=[obs["white"], obs["yellow"]])
+    assert dc[0] < 0.05 and dc[1] > 0.5                     # measured 0.009 / 1.0
+    assert np.allclose(f.distances(binary, np.array([TRUE, MIRROR])), d)  # no class masks: the binary chamfer
+
+
+def test_update_with_classes_keeps_the_right_lane_only():
+    """A cloud over both lanes, one update: with classes the oncoming lane's particles are gone, with one
+    binary mask both lanes keep theirs."""
+    obs = observed(TRUE[1])
+    binary = union(obs, ["white", "yellow"])
+    share = {}
+    for name, kw in (("binary", {}), ("classes", {"paint_classes": CLASSES})):
+        f = pf(n_init=400, temperature=0.02, **kw)
+        f.init(np.array([1.0, 0.0, 0.0]), np.array([0.01, 0.2, 0.01]))  # both lanes equally likely
+        f.update(binary, class_masks=[obs["white"], obs["yellow"]])
+        w = f.weights / f.weights.sum()
+        share[name] = float(w[np.abs(f.poses[:, 1] - MIRROR[1]) < 0.05].sum())
+    assert share["binary"] > 0.2 and share["classes"] < 0.02, share
+
+
+def test_classes_need_chamfer_labels_and_known_colours():
+    with pytest.raises(ValueError, match="chamfer"):
+        pf(paint_classes=CLASSES, similarity="hog-l2")
+    road = two_lane_road()
+    road.labels = None
+    with pytest.raises(ValueError, match="no paint classes"):
+        ParticleFilter(ParticleConfig(paint_classes=CLASSES), road, GRID)
+    lanes = LaneDetector(LaneConfig(preset="duckietown"))
+    bev = np.zeros((*GRID.shape, 3), np.uint8)
+    with pytest.raises(ValueError, match="blue"):
+        lanes.class_masks(bev, None, [["white"], ["blue"]])
+    mask, per = lanes.class_masks(bev, None, [["white", "red"], ["yellow"]])
+    assert mask.shape == GRID.shape and len(per) == 2
+
+
+def test_labels_are_read_beside_the_map_or_from_map_yaml(tmp_path):
+    road = two_lane_road()
+    cv2.imwrite(str(tmp_path / "lanes.png"), road.image)
+    (tmp_path / "map.yaml").write_text("image: lanes.png\nresolution: 0.005\norigin: [0.0, -0.5, 0.0]\n")
+    assert read_map(tmp_path).labels is None                            # SPEC map: no classes
+    cv2.imwrite(str(tmp_path / "labels.png"), road.labels)
+    m = read_map(tmp_path)
+    assert np.array_equal(m.labels, road.labels)                        # labels.png beside it
+    assert np.array_equal(m.paint_of([2]).image > 0, road.labels == 2)  # only the yellow paint
+    cv2.imwrite(str(tmp_path / "classes.png"), road.labels[:, :100])
+    (tmp_path / "map.yaml").write_text("image: lanes.png\nresolution: 0.005\norigin: [0.0, -0.5, 0.0]\n"
+                                       "labels: classes.png\n")
+    with pytest.raises(FormatError, match="labels"):                    # named, and on another grid
+        read_map(tmp_path)
+
+
+def test_paint_classes_survive_the_config_round_trip(tmp_path):
+    from fgloc.config import PipelineConfig
+    cfg = PipelineConfig.model_validate({"pf": {"paint_classes": CLASSES}})
+    path = tmp_path / "c.yaml"
+    path.write_text(config_to_yaml(cfg))
+    assert load_config(path).pf.paint_classes == cfg.pf.paint_classes
