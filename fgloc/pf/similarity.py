@@ -8,14 +8,14 @@ is agnostic of which one it uses (config ``pf.similarity``):
   unit-normalised descriptors).
 - ``hog-chi2``: chi-square distance of the unit-L1-normalised HOG descriptors, halved (in [0, 1]).
 - ``chamfer``: mean distance from each view's paint to the nearest observed paint
-  (``cv2.distanceTransform`` of the observation, truncated at ``truncate_m``), over ``truncate_m``.
+  (exact Euclidean distance transform of the observation, truncated at ``truncate_m``), over ``truncate_m``.
 
 Distances become weights with a temperature: ``w_i ∝ exp(-(d_i - min d) / T)``.
 """
 from __future__ import annotations
 
-import cv2
 import numpy as np
+from scipy.ndimage import distance_transform_edt
 
 from .hog import HogParams, hog
 
@@ -53,8 +53,12 @@ class ChamferSimilarity:
 
     def prepare(self, observed: np.ndarray) -> np.ndarray:
         # paint = at least paint_level of the brightest observed pixel (thin lines fade when blurred)
-        no_paint = (observed < self.paint_level * max(float(observed.max()), 1e-6)).astype(np.uint8)
-        dt = cv2.distanceTransform(no_paint, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * self.pixel_m
+        no_paint = observed < self.paint_level * max(float(observed.max()), 1e-6)
+        # exact EDT from scipy, not cv2.distanceTransform: its precise mask returns values 1e-6 px apart from call
+        # to call on the same image (OpenCV 5.1), which a long real run amplified into run-to-run differences
+        if no_paint.all():  # no paint observed: every view's paint misses by the truncation distance
+            return np.ones(observed.size, np.float32)
+        dt = distance_transform_edt(no_paint).astype(np.float32) * self.pixel_m
         return (np.minimum(dt, self.truncate_m) / self.truncate_m).astype(np.float32).ravel()
 
     def distance(self, dt: np.ndarray, views: np.ndarray) -> np.ndarray:
