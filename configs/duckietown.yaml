@@ -26,7 +26,7 @@ odometry:
 pf:
   paint_classes:     # white (and red) and yellow scored apart (the map's labels.png): in one binary mask the robot's lane
                      # and the oncoming one are mirror images, and every lost run settled on that parallel line 0.26-0.29 m
-                     # north; with the capture clock below, 6 of 6 seeds held (README, real recordings)
+                     # north (README, real recordings)
   - {colours: [white, red], labels: [1, 3]}
   - {colours: [yellow], labels: [2]}
   n_particles: 400   # with 200 and temperature 0.02 the cloud collapses to a line (rank-deficient covariance)
@@ -50,13 +50,11 @@ backend:
   measurement_floor_xy: 0.002
   odometry_floor_xy: 0.0002
   odometry_fallback_xy: 0.01
-  odometry_fallback_curvature: 4  # a constant-velocity guess over the stalls' re-timed 0.8 / 0.97 s widens with the turn it may miss
   gate_reset_after: 5  # 0.2 s of PF poses that agree with each other outside the gate: the graph is the lost one
                        # (30: the graph stayed 0.3-0.4 m behind a right PF for 1 s after the first corner)
 mapping:
   resolution: 0.005
 monitor:
-  stale_frames: true       # re-time the 3 stale frames after each stall (fgloc/stamps.py): the stall's 0.3 m then lands
-                           # in one guessed step at its real time instead of a 22 ms step (without paint classes this lost
-                           # 2-3 of 3 seeds in the other lane)
+  # stale_frames stays off: with the capture clock (and backend.odometry_fallback_curvature 4) the run is lost on VO
+  # seed 1 even with paint classes (README, stale frames)
   detect_occluders: false  # the plain dark floor reads as "occluded" on 79 of 816 frames; with the check: kalman lost, isam2 lateral MAE 4.9 cm; without: 3.0 / 3.0 cm

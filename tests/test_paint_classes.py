@@ -110,3 +110,24 @@ def test_paint_classes_survive_the_config_round_trip(tmp_path):
     path = tmp_path / "c.yaml"
     path.write_text(config_to_yaml(cfg))
     assert load_config(path).pf.paint_classes == cfg.pf.paint_classes
+
+
+def test_chamfer_distances_repeat_to_the_bit_on_a_real_frame():
+    """The same mask and poses give the same distances on every call (cv2.distanceTransform's precise mask
+    did not: 1e-6 px apart on this frame's yellow mask, which the Duckietown run amplified)."""
+    from conftest import REPO, data_path
+
+    from fgloc.bev import BevWarper
+    from fgloc.formats.recording import read_recording
+    from fgloc.pipeline import start_of
+    rec = read_recording(data_path("duckietown-autobot04"))
+    cfg = load_config(REPO / "configs" / "duckietown.yaml")
+    grid = BevGrid.from_config(cfg.bev)
+    warper = BevWarper(rec.camera, grid)
+    mask, class_masks = LaneDetector(cfg.lanes).class_masks(warper.warp(rec[0].image), warper.valid,
+                                                            [c.colours for c in cfg.pf.paint_classes])
+    pose0, _ = start_of(rec, cfg)
+    poses = pose0 + np.random.default_rng(0).normal(0, 0.02, (300, 3))
+    f = ParticleFilter(cfg.pf, rec.load_map(), grid, valid=warper.valid)
+    runs = [f.distances(mask, poses, warper.valid, class_masks) for _ in range(10)]
+    assert all(np.array_equal(runs[0], r) for r in runs[1:])
