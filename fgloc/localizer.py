@@ -135,6 +135,7 @@ class Localizer:
         self.grid = BevGrid.from_config(config.bev)
         self.warper = BevWarper(camera, self.grid)
         self.lanes = LaneDetector(config.lanes)
+        self._paint_classes = [c.colours for c in config.pf.paint_classes or []]  # lane colours per PF paint class
         self.vo = VisualOdometry(config.odometry, self.grid, camera)
         self.pf = ParticleFilter(config.pf, lane_map, self.grid, seed=config.pf.seed if seed is None else seed,
                                  valid=self.warper.valid)
@@ -194,9 +195,8 @@ class Localizer:
         self._seen_t = t
         bev = self.warper.warp(frame)                                           # undistort + warp to BEV
         self.timer.lap("bev")
-        classes = [c.colours for c in self.config.pf.paint_classes or []]
-        if classes:                                                             # lane paint, by class
-            mask, class_masks = self.lanes.class_masks(bev, self.warper.valid, classes)
+        if self._paint_classes:                                                 # lane paint, by class
+            mask, class_masks = self.lanes.class_masks(bev, self.warper.valid, self._paint_classes)
         else:                                                                   # lane paint
             mask, class_masks = self.lanes.mask(bev, self.warper.valid), None
         self.timer.lap("lanes")

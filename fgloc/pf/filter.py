@@ -101,6 +101,7 @@ class ParticleFilter:
         self.class_maps = [lane_map.paint_of(c.labels) for c in cfg.paint_classes or []]
         if self.class_maps and cfg.similarity != "chamfer":
             raise ValueError("pf.paint_classes needs pf.similarity chamfer")
+        self._valid = valid  # the camera-seen mask the views use when a call gives none
         self.views = self._views_for(valid)
         self.similarity = make_similarity(cfg.similarity, self.hog_params, min(self.views.pixel_size),
                                           cfg.chamfer_truncate_m)
@@ -215,13 +216,13 @@ class ParticleFilter:
             raise ValueError(f"{len(class_masks)} class masks for {len(self.class_maps)} paint classes")
         cost, paint = np.zeros(len(poses)), np.zeros(len(poses))
         for k, m in enumerate(class_masks):
-            views = self._views_for(valid, k)
+            views = self._views_for(self._valid if valid is None else valid, k)
             dt = self.similarity.prepare(views.observe(m))  # an empty class: every view paint of it costs 1
             for i in range(0, len(poses), _CHUNK):
-                v = views.render(poses[i:i + _CHUNK]).reshape(-1, dt.size)
-                cost[i:i + _CHUNK] += v @ dt
-                paint[i:i + _CHUNK] += v.sum(axis=1)
-        return np.where(paint > 1e-3, cost / np.maximum(paint, 1e-6), 1.0)
+                c, p = self.similarity.cost(dt, views.render(poses[i:i + _CHUNK]))
+                cost[i:i + _CHUNK] += c
+                paint[i:i + _CHUNK] += p
+        return self.similarity.pooled(cost, paint)
 
     def paint_fraction(self, mask: np.ndarray, valid: np.ndarray | None) -> float:
         """Share of seen BEV pixels that are paint, after a 3x3 opening so that speckle noise (a mask of

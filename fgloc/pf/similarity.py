@@ -62,10 +62,18 @@ class ChamferSimilarity:
         return (np.minimum(dt, self.truncate_m) / self.truncate_m).astype(np.float32).ravel()
 
     def distance(self, dt: np.ndarray, views: np.ndarray) -> np.ndarray:
+        return self.pooled(*self.cost(dt, views))
+
+    @staticmethod
+    def cost(dt: np.ndarray, views: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(summed distance of each view's paint, its amount of paint): the parts that pool over paint classes."""
         v = views.reshape(len(views), -1)
-        paint = v.sum(axis=1)
-        d = (v @ dt) / np.maximum(paint, 1e-6)
-        return np.where(paint > 1e-3, d, 1.0)  # a view with no paint matches nothing
+        return v @ dt, v.sum(axis=1)
+
+    @staticmethod
+    def pooled(cost: np.ndarray, paint: np.ndarray) -> np.ndarray:
+        """Mean distance per unit of view paint; 1 for a view with no paint (it matches nothing)."""
+        return np.where(paint > 1e-3, cost / np.maximum(paint, 1e-6), 1.0)
 
 
 def make_similarity(kind: str, params: HogParams, pixel_m: float, truncate_m: float = 0.5):
