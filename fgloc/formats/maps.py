@@ -129,12 +129,11 @@ def _read_gray(yml: Path, field: str, name: str, what: str) -> np.ndarray:
 
 def _read_layer(yml: Path, name: str, shape: tuple[int, ...], field: str = "road") -> np.ndarray:
     """Optional raster on the lane raster's grid (fgloc extensions: ``road`` surface, paint ``labels``)."""
-    road = _read_gray(yml, field, name, f"{field} image")
-    path = yml.parent / name
-    if road.shape != shape:
-        raise FormatError(yml, f"field '{field}': {path.name} is {road.shape[1]}x{road.shape[0]} px but the "
+    layer = _read_gray(yml, field, name, f"{field} image")
+    if layer.shape != shape:
+        raise FormatError(yml, f"field '{field}': {name} is {layer.shape[1]}x{layer.shape[0]} px but the "
                                f"lane image is {shape[1]}x{shape[0]}; they must share one grid")
-    return road
+    return layer
 
 
 def _read_routes(path: Path) -> dict[str, Route]:
