@@ -1,10 +1,12 @@
 # fgloc pipeline config for the Duckiebot (shared data duckietown-autobot04), a robot about 1/10 of a car.
-# Use it with the calibrated camera (the recording's own camera.yaml holds the fleet-default mounting):
+# Use it with the calibrated camera (the recording's own camera.yaml holds the fleet-default intrinsics and mounting):
 #   fgloc localize ../shared/data/duckietown-autobot04 --config configs/duckietown.yaml \
-#       --camera-file configs/cameras/duckietown-autobot04.yaml --backend isam2 --out /tmp/duck-isam2
+#       --camera-file configs/cameras/duckietown-autobot04-rigid.yaml --backend isam2 --out /tmp/duck-isam2
 # or a recording copy that points at it (for `smooth`, `odometry` and the suite):
-#   python tools/with_camera.py ../shared/data/duckietown-autobot04 configs/cameras/duckietown-autobot04.yaml \
-#       --out /tmp/duck-cal
+#   python tools/with_camera.py ../shared/data/duckietown-autobot04 configs/cameras/duckietown-autobot04-rigid.yaml \
+#       --out /tmp/duck-rigid
+# With the vanishing-point-only camera (configs/cameras/duckietown-autobot04.yaml, fleet intrinsics: the one map
+# building uses) add --set monitor.stale_frames=false (see monitor below).
 # Every length is the kart default (configs/default.yaml) scaled to the robot unless a comment says why not;
 # keys not given keep their defaults.
 bev:
@@ -55,6 +57,8 @@ backend:
 mapping:
   resolution: 0.005
 monitor:
-  # stale_frames stays off: with the capture clock (and backend.odometry_fallback_curvature 4) the run is lost on VO
-  # seed 1 even with paint classes (README, stale frames)
+  stale_frames: true  # re-time the 3 stale frames after each of the two stalls (fgloc/stamps.py). With the camera of
+                      # fitted intrinsics: 9 of 9 VO x PF seed runs hold, iSAM2 heading MAE 0.125 against 0.136 rad and max
+                      # error 0.28 against 0.35 m on average (eval/realdata.py, rows duckietown-seeds / -noclock-seeds);
+                      # with the vanishing-point camera 3 of 9 are lost (duckietown-vp-clock-seeds): off there
   detect_occluders: false  # the plain dark floor reads as "occluded" on 79 of 816 frames; with the check: kalman lost, isam2 lateral MAE 4.9 cm; without: 3.0 / 3.0 cm

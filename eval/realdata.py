@@ -4,15 +4,17 @@ real-data suite and writes the results table (markdown) and figures into ``docs/
     OMP_NUM_THREADS=1 python eval/realdata.py [--workdir /tmp/fgloc-realdata] [--workers 2] [--skip-suite]
 
 Steps:
-1. Duckietown (``$FGLOC_DATA/duckietown-autobot04``): a copy that uses the calibrated camera
-   ``configs/cameras/duckietown-autobot04.yaml`` (tools/with_camera.py), one with the camera height
-   scaled by 0.21/0.236 (the BEV lane width is 0.236 m where the map says 0.21 m), and one with the camera
-   whose intrinsics were fitted too (``configs/cameras/duckietown-autobot04-rigid.yaml``).
+1. Duckietown (``$FGLOC_DATA/duckietown-autobot04``): a copy that uses the localisation camera
+   ``configs/cameras/duckietown-autobot04-rigid.yaml`` (mounting and intrinsics calibrated from the images;
+   tools/with_camera.py), one with the vanishing-point-only camera ``configs/cameras/duckietown-autobot04.yaml``
+   (fleet intrinsics; the map-building camera) and one with that camera's height scaled by 0.21/0.236 (the BEV
+   lane width is 0.236 m where the map says 0.21 m).
 2. KITTI 01 clip: tools/convert_kitti.py into the workdir.
 3. Visual odometry drift against GT for both (``fgloc.odometry.dead_reckon`` + ``drift``; Duckietown
    scored without GT poses at y < 0), and for Duckietown the camera-to-GT clock offset where the VO's
    heading changes best match the GT's (``eval/gt_quality.py``).
-4. ``eval/suites/realdata.yaml`` (every back end on Duckietown, GT y < 0 excluded) via ``fgloc.suite``.
+4. ``eval/suites/realdata.yaml`` (every back end on Duckietown, GT y < 0 excluded; 3 x 3 VO and PF seed
+   sweeps) via ``fgloc.suite``.
 5. Duckietown map building with loop closure (``eval/bench_mapping.py`` ``duckietown``).
 6. ``docs/results/realdata/README.md`` (tables, targets of issue 11 with pass/fail) and figures
    (tools/make_realdata_figures.py); a diagnostic table scores the same Duckietown trajectories on the GT
@@ -42,8 +44,9 @@ from fgloc.odometry import dead_reckon, drift
 DATA = Path(os.environ.get("FGLOC_DATA", REPO.parent / "shared" / "data"))
 DOCS = REPO / "docs" / "results" / "realdata"
 SUITE = REPO / "eval" / "suites" / "realdata.yaml"
-CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"
-CAMERA_RIGID = REPO / "configs" / "cameras" / "duckietown-autobot04-rigid.yaml"  # intrinsics fitted too
+CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04-rigid.yaml"  # localisation: intrinsics fitted too
+CAMERA_VP = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"    # vanishing point only: map building
+VP_SET = ["monitor.stale_frames=false"]  # the vanishing-point camera's runs (suite jobs duckietown-vp*)
 HEIGHT_SCALE = 0.21 / 0.236  # map lane width / BEV lane width (eval/calib_report.py)
 TARGETS = {"lateral_mae_m": 0.05, "heading_mae_rad": 0.05, "longitudinal_rmse_m": 0.15, "max_error_m": 0.15}
 
@@ -59,9 +62,9 @@ def prepare(workdir: Path) -> dict[str, Path]:
     """The recordings the suite and the drift figures read, written into ``workdir``."""
     with_camera = _tool("with_camera").with_camera
     duck = DATA / "duckietown-autobot04"
-    recs = {"duckietown": with_camera(duck, CAMERA, workdir / "duckietown-autobot04-cal"),
-            "duckietown-h089": with_camera(duck, CAMERA, workdir / "duckietown-autobot04-h089", HEIGHT_SCALE),
-            "duckietown-rigid": with_camera(duck, CAMERA_RIGID, workdir / "duckietown-autobot04-rigid")}
+    recs = {"duckietown": with_camera(duck, CAMERA, workdir / "duckietown-autobot04-rigid"),
+            "duckietown-vp": with_camera(duck, CAMERA_VP, workdir / "duckietown-autobot04-cal"),
+            "duckietown-h089": with_camera(duck, CAMERA_VP, workdir / "duckietown-autobot04-h089", HEIGHT_SCALE)}
     kitti = workdir / "kitti01"
     if not (kitti / "recording.yaml").is_file():
         _tool("convert_kitti").convert(DATA / "kitti-odometry-01-clip", kitti)
@@ -74,16 +77,16 @@ def vo_drift(recs: dict[str, Path]) -> list[dict]:
     Duckietown rows also carry ``clock_offset_s`` / ``clock_corr`` (:func:`gt_quality.clock_offset`)."""
     gq = _tool("gt_quality", "eval")
     rows = []
-    for name, config, lengths, keep in [
-            ("duckietown", "configs/duckietown.yaml", (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
-            ("duckietown-h089", "configs/duckietown.yaml", (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
-            ("duckietown-rigid", "configs/duckietown.yaml", (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
-            ("kitti01", "configs/kitti.yaml", (10.0, 20.0, 40.0), None)]:
+    for name, config, sets, lengths, keep in [
+            ("duckietown", "configs/duckietown.yaml", [], (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
+            ("duckietown-vp", "configs/duckietown.yaml", VP_SET, (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
+            ("duckietown-h089", "configs/duckietown.yaml", VP_SET, (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
+            ("kitti01", "configs/kitti.yaml", [], (10.0, 20.0, 40.0), None)]:
         rec = read_recording(recs[name])
-        cfg = load_config(REPO / config)
+        cfg = load_config(REPO / config, sets)
         traj, summary = dead_reckon(rec, cfg, progress=False)
         d = drift(traj, rec.groundtruth, lengths=lengths, keep_fn=keep)
-        row = {"recording": name, "config": config, "frames": summary["frames"],
+        row = {"recording": name, "config": " ".join([config] + [f"--set {x}" for x in sets]), "frames": summary["frames"],
                "failed_steps": summary["failed_steps"], "path_m": summary["path_length_m"],
                "ms_per_frame": summary["vo_ms_per_frame"], **d}
         if keep is not None:
@@ -142,6 +145,44 @@ def localisation_rows(results: list[dict]) -> list[list[str]]:
     return rows
 
 
+SEED_KEYS = {"lateral": ("metrics.vehicle_frame.lateral_m.mae", 1.0),
+             "heading": ("metrics.vehicle_frame.heading_deg.mae", math.pi / 180),
+             "longitudinal": ("metrics.vehicle_frame.longitudinal_m.rmse", 1.0),
+             "max": ("metrics.ate.translation_m.max", 1.0)}
+
+
+def _held(r: dict) -> bool:
+    """A run that was not lost: lateral MAE and longitudinal RMSE within the issue-11 targets."""
+    lat = _num(r, "metrics", "vehicle_frame", "lateral_m", "mae")
+    lon = _num(r, "metrics", "vehicle_frame", "longitudinal_m", "rmse")
+    return lat is not None and lon is not None and lat < TARGETS["lateral_mae_m"] and lon < TARGETS["longitudinal_rmse_m"]
+
+
+def seed_lines(results: list[dict]) -> list[str]:
+    """The seed sweeps (suite jobs with ``sweep``): per job, its runs' mean and range of each figure, and how
+    many runs held (lateral MAE and longitudinal RMSE within the issue-11 targets)."""
+    from fgloc.suite import group_summary
+    groups = list(dict.fromkeys(r["group"] for r in results if "group" in r))
+    if not groups:
+        return []
+    lines = ["## How far one run stands for the method: VO and PF seed sweeps (iSAM2)", "",
+             ("Each row: the job of the same name without `-seeds`, run with `odometry.seed` (the VO's RANSAC) and "
+              "`pf.seed` each 0, 1, 2 (9 runs; 0 / 0 is the main table's run of that job where it has one). Held = lateral MAE and longitudinal RMSE "
+              "within the issue-11 targets (a lost run sits in the oncoming lane or a road away). Cells: mean "
+              "[min, max] over the runs that held; lost runs' lateral MAE in the last column."), "",
+             "| job | runs held / run | lateral MAE m | heading MAE rad | longitudinal RMSE m | max error m | "
+             "lost runs: lateral MAE m |", "|---|---|---|---|---|---|---|"]
+    for g in groups:
+        s = group_summary(results, g, SEED_KEYS, keep=_held)
+        cell = lambda k: "-" if not s[k]["values"] else (  # noqa: E731
+            f"{s[k]['mean']:.3f} [{s[k]['min']:.3f}, {s[k]['max']:.3f}]")
+        lost = [_f(_num(r, "metrics", "vehicle_frame", "lateral_m", "mae")) for r in results
+                if r.get("group") == g and "error" not in r and not _held(r)]
+        lines.append(f"| {g} | {s['kept']} / {s['runs']} | {cell('lateral')} | {cell('heading')} | "
+                     f"{cell('longitudinal')} | {cell('max')} | {', '.join(lost) or '-'} |")
+    return lines + [""]
+
+
 def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None = None) -> list[list[str]]:
     """Each Duckietown trajectory scored three ways: as in the main table (GT y < 0 excluded), on the GT
     clock (``offset`` s added to the camera stamps), and on the GT clock without the GT poses that fail
@@ -173,11 +214,28 @@ def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None =
     return rows
 
 
+def agreement_ranges(results: list[dict], check: dict) -> dict:
+    """``agree_range`` / ``disagree_range``: the smallest and largest heading MAE (rad, as "a-b") of the
+    ``results``' estimates on the frames where the image check agrees with the GT heading, and where it does not."""
+    from fgloc.formats.trajectory import read_tum
+    gq = _tool("gt_quality", "eval")
+    agree, disagree = [], []
+    for r in results:
+        tum = Path(r.get("out", "")) / "trajectory.tum"
+        if "error" in r or not tum.is_file():
+            continue
+        a = gq.heading_where_image_agrees(read_tum(tum), check, check["gt"][:, 1] >= 0.0)
+        agree.append(a["agree"]["heading_mae_rad"])
+        disagree.append(a["disagree"]["heading_mae_rad"])
+    span = lambda v: f"{min(v):.3f}-{max(v):.3f}" if v else "-"  # noqa: E731
+    return {"agree_range": span(agree), "disagree_range": span(disagree)}
+
+
 # (label, overrides, shares the first run's VO + masks pass: its overrides change only the pose graph, camera)
 MAPPING_RUNS = [("as configured", [], True, None), ("VO seed 1", ["odometry.seed=1"], False, None),
                 ("VO seed 2", ["odometry.seed=2"], False, None),
                 ("bridged steps as measured", ["mapping.odometry_bridge_sigma=[0,0]"], True, None),
-                ("camera with fitted intrinsics (-rigid)", [], False, CAMERA_RIGID)]
+                ("the localisation camera (intrinsics fitted too)", [], False, CAMERA)]
 
 
 def mapping_lines(runs: list[tuple[str, dict]]) -> list[str]:
@@ -192,7 +250,8 @@ def mapping_lines(runs: list[tuple[str, dict]]) -> list[str]:
                     f"{cm(m['paint_gt_poses']['both_p95_m'])} | "
                     f"{'yes' if m['accepted'] > 0 and p['both_median_m'] < 0.03 else 'no'} |")
     return ["## Duckietown autobot04: map building with loop closure", "",
-            ("`fgloc build-map` (`eval/mapping_duckietown.yaml`, the calibrated camera, anchored at the start pose; "
+            ("`fgloc build-map` (`eval/mapping_duckietown.yaml`, the vanishing-point camera "
+             "`configs/cameras/duckietown-autobot04.yaml` unless the row says otherwise, anchored at the start pose; "
              "`eval/bench_mapping.py --duckietown` prints the same). The run stops 0.4-0.5 m short of its start: "
              "its ends are closed by line continuation (README, map building). Trajectory error of the graph nodes "
              "against GT (y >= 0), paint: chamfer distance between the built and the town map's paint. Target "
@@ -211,21 +270,21 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
              "longitudinal RMSE m", "ATE RMSE m", "max error m", "RPE %", "frames/s", "issue-11 targets met"]
     md = ["# Real data results", "",
           ("Made by `OMP_NUM_THREADS=1 python eval/realdata.py` (suite `eval/suites/realdata.yaml`, configs "
-          "`configs/duckietown.yaml`, `configs/kitti.yaml`, camera `configs/cameras/duckietown-autobot04.yaml`)."), "",
+          "`configs/duckietown.yaml`, `configs/kitti.yaml`, camera `configs/cameras/duckietown-autobot04-rigid.yaml`)."), "",
           "## Duckietown autobot04: localisation on the real map", "",
           ("Scored against the watchtower ground truth, **excluding GT poses with y < 0** (about 6 % of the GT sits "
           "0.25-0.45 m south of the bottom road: a watchtower error, see ../shared/data/README.md). Targets "
           f"(issue 11): lateral MAE < {TARGETS['lateral_mae_m']} m, heading MAE < {TARGETS['heading_mae_rad']} rad, "
           f"longitudinal RMSE < {TARGETS['longitudinal_rmse_m']} m, every scored frame within "
-          f"{TARGETS['max_error_m']} m. `duckietown-h089` = camera height x 0.21/0.236 (tools/with_camera.py --height-scale). "
-          "`duckietown-rigid` = the camera whose intrinsics (focal length, principal point, k1, k2) and roll were "
-          "fitted too, from the rigidity of the ground motion (`configs/cameras/duckietown-autobot04-rigid.yaml`, "
-          "`fgloc calibrate bev --intrinsics`, fgloc/rigidity.py)."), "",
+          f"{TARGETS['max_error_m']} m. `duckietown` = the localisation camera, mounting and intrinsics (focal "
+          "length, principal point, k1, k2, roll) calibrated from the images (`configs/cameras/duckietown-autobot04-rigid.yaml`, "
+          "`fgloc calibrate bev --intrinsics`, fgloc/rigidity.py), with `configs/duckietown.yaml` as it is (capture "
+          "clock on). `duckietown-vp` = the vanishing-point-only camera (`configs/cameras/duckietown-autobot04.yaml`, "
+          "fleet intrinsics; the map-building camera), capture clock off (`--set monitor.stale_frames=false`). "
+          "`duckietown-h089` = that camera with its height x 0.21/0.236 (tools/with_camera.py --height-scale)."), "",
           "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
-    md += ["| " + " | ".join(r) + " |" for r in localisation_rows(results)]
-    md += ["", ("`duckietown-seed1` / `duckietown-seed2` (`duckietown-rigid-seed1` / `-seed2`): the `duckietown` "
-                "(`duckietown-rigid`) isam2 run with VO RANSAC seeds 1 and 2 "
-                "(`odometry.seed`, 0 above): how far one run's figures stand for the method.")]
+    md += ["| " + " | ".join(r) + " |" for r in localisation_rows([r for r in results if "group" not in r])]
+    md += ["", *seed_lines(results)]
     md += ["", "## Visual odometry drift against ground truth (dead reckoning from the start pose)", "",
            ("| recording | config | frames | failed steps | VO path m | segments m | translation drift % | "
            "heading drift deg/100 m | end error m | GT path m | VO ms/frame |"), "|" + "---|" * 11]
@@ -262,10 +321,11 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
                f"{diag['image_agree']} of {diag['image_judged']} frames (GT y >= 0, paint in view) the best heading "
                f"is within 3 deg of the GT's; the mean offset is {diag['image_offset_deg']:.1f} deg, the size of "
                "the estimate's heading error. The last column scores each estimate's heading on the two kinds of "
-               "frame: where the camera agrees with the GT heading the localised estimates meet the heading target "
-               "(dead reckoning does not); their error is on the frames where the camera, at the GT's own position, prefers another heading "
-               "(e.g. the last 1.5 s, where the GT crosses the centre line while the camera shows the robot in "
-               "its lane). The check uses the calibrated camera and the map, no localisation result."),
+               f"frame: where the camera agrees with the GT heading the localised estimates' heading MAE is "
+               f"{diag['agree_range']} rad, where it prefers another heading at the GT's own position "
+               f"{diag['disagree_range']} rad (e.g. the last 1.5 s, where the GT crosses the centre line while the "
+               "camera shows the robot in its lane). The check uses the calibrated camera and the map, no "
+               "localisation result."),
                "", "Each cell: frames scored: lateral MAE m / heading MAE rad / longitudinal RMSE m / max error m.", "",
                ("| recording | back end | as above (camera clock, GT y < 0 excluded) | on the GT clock | "
                "GT clock, inconsistent GT also excluded | heading vs GT motion direction: GT samples: estimate mean / "
@@ -345,7 +405,9 @@ def main() -> None:
             "n_inconsistent": int((~ok).sum()),
             "gt_heading_vs_motion_rad": gq.heading_vs_motion_mae(rec.groundtruth, lambda p: p[:, 1] >= 0.0),
             "rows": diagnostic_rows([r for r in results if r["job"] == "duckietown"], rec.groundtruth,
-                                    duck["clock_offset_s"], check)}
+                                    duck["clock_offset_s"], check),
+            **agreement_ranges([r for r in results if r["job"] == "duckietown" and r["backend"] != "odometry"],
+                               check)}
     print(json.dumps({k: v for k, v in diag.items() if k != "rows"}, indent=1))
     bench = _tool("bench_mapping", "eval")
     with tempfile.TemporaryDirectory() as tmp:  # the shared pass: tracked by the first run, read by the others

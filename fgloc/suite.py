@@ -13,6 +13,11 @@ A suite is YAML (see ``eval/suites/``)::
         eval: {exclude_y_below: 0.0}
         backends: [isam2]
 
+A job with ``sweep`` (dotted config key -> list of values) stands for one job per combination of the
+values, named ``<name>-<section><value>...`` (e.g. ``sweep: {odometry.seed: [0, 1], pf.seed: [0, 1]}`` gives
+``duckietown-odometry0-pf0`` ... ``duckietown-odometry1-pf1``), each with its values added to ``set`` and
+``group: <name>``: how far one run's figures stand for the method (:func:`group_summary`).
+
 Paths are relative to the repository root; ``${VAR}`` is expanded from the environment (``FGLOC_DATA``
 defaults to ``../shared/data``). Each (job, back end) pair is one *task*: :func:`run_task` takes and
 returns plain JSON-able dicts and touches only its own output folder, so the same tasks can be handed
@@ -22,6 +27,7 @@ here they run on a local process pool.
 from __future__ import annotations
 
 import csv
+import itertools
 import json
 import os
 import re
@@ -66,7 +72,39 @@ def load_suite(path: str | Path) -> dict:
     for i, job in enumerate(suite["jobs"]):
         if "name" not in job or ("recording" in job) == ("simulate" in job):
             raise ValueError(f"{path}: job {i} needs a 'name' and exactly one of 'recording' or 'simulate'")
+    suite["jobs"] = [j for job in suite["jobs"] for j in _swept(job, path)]
     return suite
+
+
+def _swept(job: dict, path) -> list[dict]:
+    """A job with ``sweep``: one job per combination of the swept values (see the module docstring)."""
+    sweep = job.get("sweep")
+    if sweep is None:
+        return [job]
+    if not isinstance(sweep, dict) or not sweep or not all(isinstance(v, list) and v for v in sweep.values()):
+        raise ValueError(f"{path}: job {job['name']}: 'sweep' maps config keys to non-empty lists of values")
+    base = {k: v for k, v in job.items() if k != "sweep"}
+    jobs = []
+    for values in itertools.product(*sweep.values()):
+        pairs = list(zip(sweep, values))
+        name = "-".join([job["name"]] + [f"{k.split('.')[0]}{v}" for k, v in pairs])
+        jobs.append({**base, "name": name, "group": job["name"],
+                     "set": list(job.get("set", [])) + [f"{k}={v}" for k, v in pairs]})
+    return jobs
+
+
+def group_summary(results: list[dict], group: str, keys: dict[str, tuple[str, float]], keep=None) -> dict:
+    """Over the results of a swept job ``group``: ``runs``, ``errors`` (failed runs), ``kept`` (successful runs
+    that pass ``keep(result)``, all when None) and, per name in ``keys`` (name -> (dotted result key, scale)),
+    the ``mean``, ``min`` and ``max`` of the scaled value over the kept runs, and its ``values`` in run order."""
+    rows = [r for r in results if r.get("group") == group]
+    ok = [r for r in rows if "error" not in r and (keep is None or keep(r))]
+    out = {"runs": len(rows), "errors": sum("error" in r for r in rows), "kept": len(ok)}
+    for name, (key, scale) in keys.items():
+        v = [float(_get(r, key)) * scale for r in ok if isinstance(_get(r, key), (int, float))]
+        out[name] = {"values": v, "mean": sum(v) / len(v) if v else None, "min": min(v, default=None),
+                     "max": max(v, default=None)}
+    return out
 
 
 def tasks_of(suite: dict, workdir: Path, default_backends=("odometry", "kalman", "isam2")) -> list[dict]:
@@ -101,7 +139,7 @@ def run_task(task: dict) -> dict:
 
     job, backend, workdir = task["job"], task["backend"], Path(task["workdir"])
     out = workdir / "runs" / f"{job['name']}-{backend}"
-    result = {"job": job["name"], "backend": backend, "out": str(out)}
+    result = {"job": job["name"], "backend": backend, "out": str(out), **({"group": job["group"]} if "group" in job else {})}
     t0 = time.perf_counter()
     try:
         lock = workdir / "recordings" / f".{job['name']}.lock"

@@ -22,8 +22,10 @@ from fgloc.cli import app
 from fgloc.formats.camera import read_camera
 from fgloc.formats.recording import read_recording
 
-CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"
+CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"  # vanishing point only (fleet intrinsics)
+CAMERA_LOC = REPO / "configs" / "cameras" / "duckietown-autobot04-rigid.yaml"  # the localisation camera
 CONFIG = REPO / "configs" / "duckietown.yaml"
+NO_CLOCK = ["--set", "monitor.stale_frames=false"]  # as the suite runs the vanishing-point camera
 N_FRAMES = 42
 LATERAL_MAE_BOUND = 0.02       # m (measured 0.0065; issue-11 target 0.05)
 HEADING_MAE_BOUND = 0.05       # rad (measured 0.033; the issue-11 target)
@@ -31,6 +33,7 @@ LONGITUDINAL_RMSE_BOUND = 0.10  # m (measured 0.032; issue-11 target 0.15)
 MAX_ERROR_BOUND = 0.15         # m (measured 0.068; the issue-11 "always within")
 CORNER_FRAMES, AFTER_CORNER_FRAME = 130, 85
 AFTER_CORNER_MAX_ERROR = 0.10  # m: frames 85-130 (measured 0.041-0.044 over odometry.seed 0-2; 0.39 with gate_reset_after 30)
+CLOCK_MAX_ERROR = 0.35        # m: localisation camera + capture clock, frames 0-129 (measured 0.29)
 STOP_LINE_FRAMES = (300, 420)
 STOP_LINE_MAX_ERROR = 0.35     # m (measured 0.15 / 0.30 / 0.30 over odometry.seed 0-2; 0.76 before, lost)
 DASH_FRAMES = (330, 345, 360, 470, 480)  # dashed centre tape in view
@@ -64,12 +67,13 @@ def test_with_camera_refuses_a_foreign_folder(tmp_path):
         _with_camera()(src, CAMERA, tmp_path)
 
 
-def _localize(tmp_path_factory, name: str, frames: int):
-    """``fgloc localize`` (iSAM2, calibrated camera, configs/duckietown.yaml) on the first ``frames`` frames."""
+def _localize(tmp_path_factory, name: str, frames: int, camera=CAMERA, sets=NO_CLOCK):
+    """``fgloc localize`` (iSAM2, configs/duckietown.yaml; by default the vanishing-point camera, capture clock
+    off) on the first ``frames`` frames."""
     src = data_path("duckietown-autobot04")
     out = tmp_path_factory.mktemp("duck") / name
-    res = CliRunner().invoke(app, ["localize", str(src), "--camera-file", str(CAMERA), "--config", str(CONFIG),
-                                   "--backend", "isam2", "--max-frames", str(frames), "--out", str(out)])
+    res = CliRunner().invoke(app, ["localize", str(src), "--camera-file", str(camera), "--config", str(CONFIG),
+                                   "--backend", "isam2", "--max-frames", str(frames), "--out", str(out), *sets])
     assert res.exit_code == 0, res.output
     return src, out
 
@@ -174,12 +178,17 @@ def test_realdata_suite_and_configs_load():
     from fgloc.config import load_config
     from fgloc.suite import load_suite
     suite = load_suite(REPO / "eval" / "suites" / "realdata.yaml")
-    assert [j["name"] for j in suite["jobs"]] == ["duckietown", "duckietown-h089", "duckietown-seed1",
-                                                  "duckietown-seed2", "duckietown-rigid", "duckietown-rigid-seed1",
-                                                  "duckietown-rigid-seed2"]
-    seeds = [["odometry.seed=1"], ["odometry.seed=2"]]
-    assert [j.get("set") for j in suite["jobs"][2:4]] == [j.get("set") for j in suite["jobs"][5:]] == seeds
-    assert suite["jobs"][4]["recording"].endswith("-rigid") and suite["jobs"][4]["backends"] == suite["jobs"][0]["backends"]
+    jobs = {j["name"]: j for j in suite["jobs"]}
+    main, vp = jobs["duckietown"], jobs["duckietown-vp"]
+    assert main["recording"].endswith("-rigid") and main["backends"] == vp["backends"] == [
+        "odometry", "kalman", "isam2", "smooth"]
+    assert "set" not in main and vp["set"] == ["monitor.stale_frames=false"] and vp["recording"].endswith("-cal")
+    for group, base in (("duckietown-seeds", []), ("duckietown-noclock-seeds", ["monitor.stale_frames=false"]),
+                        ("duckietown-vp-seeds", ["monitor.stale_frames=false"]), ("duckietown-vp-clock-seeds", [])):
+        runs = [j for j in suite["jobs"] if j.get("group") == group]
+        assert len(runs) == 9 and all(j["backends"] == ["isam2"] for j in runs)
+        assert {tuple(j["set"]) for j in runs} == {tuple(base + [f"odometry.seed={v}", f"pf.seed={p}"])
+                                                   for v in range(3) for p in range(3)}
     assert all(j["eval"] == {"exclude_y_below": 0.0} for j in suite["jobs"])
     duck, kitti = load_config(CONFIG), load_config(REPO / "configs" / "kitti.yaml")
     assert (duck.bev.x_max - duck.bev.x_min) / duck.bev.resolution == pytest.approx(240, abs=1e-6)
@@ -202,20 +211,24 @@ def test_kitti_clip_odometry_drift(tmp_path):
     assert d["heading_deg_per_100m"] < 10.0
 
 
-def test_stale_frames_after_the_first_stall_are_written_with_their_capture_times(tmp_path):
-    """``--set monitor.stale_frames=true`` on frames 0-59: the three frames after the 0.8 s stall (43-45) are
-    listed in summary.json and written to trajectory.tum 0.73-0.77 s before their stamps, one frame
-    interval apart after frame 42; every other frame keeps its stamp."""
+def test_localisation_camera_with_the_capture_clock_through_the_first_corner(tmp_path_factory):
+    """configs/duckietown.yaml as it is (capture clock on) with the localisation camera, frames 0-129: the three
+    frames after the 0.8 s stall (43-45) are listed in summary.json and written to trajectory.tum 0.73-0.77 s
+    before their stamps, one frame interval apart after frame 42 (every other frame keeps its stamp); the
+    estimate stays near the GT through the stall and the first corner (measured: max error 0.29 m at frame 74,
+    in the blurred frames 71-75 the monitor skips, 0.053 m after the corner)."""
     from fgloc.formats.trajectory import read_tum
+    from fgloc.metrics import associate
 
-    src = data_path("duckietown-autobot04")
-    out = tmp_path / "stale"
-    res = CliRunner().invoke(app, ["localize", str(src), "--camera-file", str(CAMERA), "--config", str(CONFIG),
-                                   "--backend", "isam2", "--max-frames", "60", "--out", str(out),
-                                   "--set", "monitor.stale_frames=true"])
-    assert res.exit_code == 0, res.output
+    src, out = _localize(tmp_path_factory, "clock", CORNER_FRAMES, CAMERA_LOC, [])
     assert json.loads((out / "summary.json").read_text())["stale_frames"] == [43, 44, 45]
-    t, stamps = read_tum(out / "trajectory.tum").t, read_recording(src).timestamps[:60]
+    est, rec = read_tum(out / "trajectory.tum"), read_recording(src)
+    t, stamps = est.t, rec.timestamps[:CORNER_FRAMES]
     assert np.array_equal(np.delete(t, [43, 44, 45]), np.delete(stamps, [43, 44, 45]))
     assert np.all((stamps[43:46] - t[43:46] > 0.7) & (stamps[43:46] - t[43:46] < 0.8))
     assert np.allclose(np.diff(t[42:46]), np.median(np.diff(stamps[:42])), atol=0.01)
+    a = associate(est, rec.groundtruth)
+    err = np.hypot(*(a.est[:, :2] - a.gt[:, :2]).T)
+    after = a.t >= stamps[AFTER_CORNER_FRAME]
+    assert len(a.t) >= 0.9 * CORNER_FRAMES
+    assert err.max() < CLOCK_MAX_ERROR and err[after].max() < AFTER_CORNER_MAX_ERROR

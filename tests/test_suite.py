@@ -4,7 +4,7 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from fgloc.suite import load_suite, run_task, tasks_of, write_table
+from fgloc.suite import group_summary, load_suite, run_task, tasks_of, write_table
 
 
 def _suite(tmp_path, jobs):
@@ -35,3 +35,27 @@ def test_run_task_and_table(sim_clip, tmp_path):
     text = md.read_text()
     assert "| clip | kalman | 30 |" in text and "| nothing | kalman | - | error |" in text
     assert "Failed tasks:" in text and len(csv_path.read_text().splitlines()) == 3
+
+
+def test_sweep_expands_into_one_job_per_combination(tmp_path):
+    suite = load_suite(_suite(tmp_path, [{"name": "d", "recording": "x", "set": ["pf.n_particles=50"],
+                                          "sweep": {"odometry.seed": [0, 1], "pf.seed": [0, 2]},
+                                          "backends": ["isam2"]}]))
+    jobs = suite["jobs"]
+    assert [j["name"] for j in jobs] == ["d-odometry0-pf0", "d-odometry0-pf2", "d-odometry1-pf0", "d-odometry1-pf2"]
+    assert all(j["group"] == "d" and "sweep" not in j for j in jobs)
+    assert jobs[2]["set"] == ["pf.n_particles=50", "odometry.seed=1", "pf.seed=0"]
+    assert len(tasks_of(suite, tmp_path)) == 4
+    with pytest.raises(ValueError, match="'sweep' maps config keys"):
+        load_suite(_suite(tmp_path, [{"name": "d", "recording": "x", "sweep": {"pf.seed": []}}]))
+
+
+def test_group_summary_over_a_swept_job():
+    rows = [{"job": "d-pf0", "group": "d", "metrics": {"m": 0.02}}, {"job": "d-pf1", "group": "d", "metrics": {"m": 0.04}},
+            {"job": "d-pf2", "group": "d", "error": "boom"}, {"job": "other", "metrics": {"m": 9.0}}]
+    s = group_summary(rows, "d", {"lat": ("metrics.m", 100.0)})
+    assert s["runs"] == 3 and s["errors"] == 1 and s["kept"] == 2
+    assert s["lat"]["values"] == [2.0, 4.0] and s["lat"]["mean"] == pytest.approx(3.0)
+    assert (s["lat"]["min"], s["lat"]["max"]) == (2.0, 4.0)
+    small = group_summary(rows, "d", {"lat": ("metrics.m", 1.0)}, keep=lambda r: r["metrics"]["m"] < 0.03)
+    assert small["kept"] == 1 and small["lat"]["values"] == [0.02]

@@ -5,9 +5,10 @@
 # ground motion, fgloc/rigidity.py, then the vanishing point again). Height and p1, p2 are unchanged.
 # Checked by python eval/calib_report.py --camera THIS_FILE (map paint at GT poses: contrast 32.9 grey levels, 27.6 with the
 # fleet intrinsics; BEV lane width 0.222 m near and far, map 0.21 m: the metric scale is ~6 % large, 12 %
-# with the fleet intrinsics; the height is left as given). Localisation with it: no clear gain (eval/realdata.py,
-# rows duckietown-rigid: iSAM2 heading and longitudinal better, max error worse); map building fails with it:
-# see README, Duckietown; the vanishing-point-only configs/cameras/duckietown-autobot04.yaml stays the default.
+# with the fleet intrinsics; the height is left as given). The localisation camera of configs/duckietown.yaml
+# (eval/realdata.py rows duckietown: with the capture clock, iSAM2 heading MAE 0.125 rad, max error 0.28 m over
+# 9 seed runs, against 0.139 / 0.39 with the vanishing-point camera); map building fails with it (README,
+# Duckietown): the vanishing-point-only configs/cameras/duckietown-autobot04.yaml builds the map.
 # The command's own record:
 # fgloc calibrate bev ../shared/data/duckietown-autobot04 --intrinsics: mounting pitch/yaw from the vanishing point of motion
 # rigidity fit on 377 frame pairs, 8745 ground tracks: median residual 1.28 -> 1.19 px

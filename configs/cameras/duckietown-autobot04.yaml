@@ -4,6 +4,8 @@
 # -> pitch 18.50 +- 0.22 deg (correction -2.50), yaw 7.52 +- 0.48 deg (correction +7.52), 154/180 frame pairs.
 # Height, roll and intrinsics are unchanged. Checked by python eval/calib_report.py (map paint alignment at GT
 # poses, BEV lane width: 0.236 m near and far, map 0.21 m, so the metric scale is about 12 % large).
+# Map building uses it (eval/mapping_duckietown.yaml); localisation uses duckietown-autobot04-rigid.yaml, whose
+# intrinsics were fitted too (with this one run configs/duckietown.yaml with --set monitor.stale_frames=false).
 model: pinhole
 width: 640
 height: 480

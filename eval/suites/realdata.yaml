@@ -1,50 +1,58 @@
 # Real recordings (shared data), every back end. Run through eval/realdata.py, which first writes the
 # recordings this suite reads into ${FGLOC_REALDATA_TMP} (default /tmp/fgloc-realdata):
-#   duckietown-autobot04-cal   the Duckietown run with the calibrated camera (tools/with_camera.py)
-#   duckietown-autobot04-h089  the same with the camera height x 0.21/0.236 (BEV lane-width correction)
-#   duckietown-autobot04-rigid the camera with fitted intrinsics (configs/cameras/duckietown-autobot04-rigid.yaml)
+#   duckietown-autobot04-rigid the Duckietown run with the calibrated camera whose intrinsics were fitted too
+#                              (configs/cameras/duckietown-autobot04-rigid.yaml: the localisation camera)
+#   duckietown-autobot04-cal   the same with the vanishing-point-only camera (configs/cameras/duckietown-autobot04.yaml,
+#                              fleet intrinsics: the map-building camera)
+#   duckietown-autobot04-h089  the vanishing-point camera with its height x 0.21/0.236 (BEV lane-width correction)
 # Scoring excludes GT poses with y < 0 (a watchtower error, see ../shared/data/README.md).
-# duckietown-seed1/2: the same as duckietown with another VO RANSAC seed (odometry.seed): whether the
-# result holds up, or the run is one lucky sample.
+# The -seeds jobs sweep the VO RANSAC seed and the PF seed (3 x 3 runs): whether a result holds up or
+# is one lucky sample. The vanishing-point camera runs with the capture clock off (monitor.stale_frames,
+# on in configs/duckietown.yaml): with it on, some of its seed runs are lost (duckietown-vp-clock-seeds);
+# duckietown-noclock-seeds: the localisation camera with the clock off (what the clock adds).
 # KITTI has no map: its odometry drift is measured by eval/realdata.py directly (fgloc.odometry.drift).
 name: real data
 jobs:
 - name: duckietown
-  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
+  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-rigid
   config: configs/duckietown.yaml
   eval: {exclude_y_below: 0.0}
   backends: [odometry, kalman, isam2, smooth]
+- name: duckietown-seeds
+  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-rigid
+  config: configs/duckietown.yaml
+  sweep: {odometry.seed: [0, 1, 2], pf.seed: [0, 1, 2]}
+  eval: {exclude_y_below: 0.0}
+  backends: [isam2]
+- name: duckietown-noclock-seeds
+  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-rigid
+  config: configs/duckietown.yaml
+  set: [monitor.stale_frames=false]
+  sweep: {odometry.seed: [0, 1, 2], pf.seed: [0, 1, 2]}
+  eval: {exclude_y_below: 0.0}
+  backends: [isam2]
+- name: duckietown-vp
+  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
+  config: configs/duckietown.yaml
+  set: [monitor.stale_frames=false]
+  eval: {exclude_y_below: 0.0}
+  backends: [odometry, kalman, isam2, smooth]
+- name: duckietown-vp-seeds
+  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
+  config: configs/duckietown.yaml
+  set: [monitor.stale_frames=false]
+  sweep: {odometry.seed: [0, 1, 2], pf.seed: [0, 1, 2]}
+  eval: {exclude_y_below: 0.0}
+  backends: [isam2]
+- name: duckietown-vp-clock-seeds
+  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
+  config: configs/duckietown.yaml
+  sweep: {odometry.seed: [0, 1, 2], pf.seed: [0, 1, 2]}
+  eval: {exclude_y_below: 0.0}
+  backends: [isam2]
 - name: duckietown-h089
   recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-h089
   config: configs/duckietown.yaml
-  eval: {exclude_y_below: 0.0}
-  backends: [isam2]
-- name: duckietown-seed1
-  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
-  config: configs/duckietown.yaml
-  set: [odometry.seed=1]
-  eval: {exclude_y_below: 0.0}
-  backends: [isam2]
-- name: duckietown-seed2
-  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
-  config: configs/duckietown.yaml
-  set: [odometry.seed=2]
-  eval: {exclude_y_below: 0.0}
-  backends: [isam2]
-- name: duckietown-rigid
-  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-rigid
-  config: configs/duckietown.yaml
-  eval: {exclude_y_below: 0.0}
-  backends: [odometry, kalman, isam2, smooth]
-- name: duckietown-rigid-seed1
-  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-rigid
-  config: configs/duckietown.yaml
-  set: [odometry.seed=1]
-  eval: {exclude_y_below: 0.0}
-  backends: [isam2]
-- name: duckietown-rigid-seed2
-  recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-rigid
-  config: configs/duckietown.yaml
-  set: [odometry.seed=2]
+  set: [monitor.stale_frames=false]
   eval: {exclude_y_below: 0.0}
   backends: [isam2]
