@@ -183,16 +183,18 @@ def seed_lines(results: list[dict]) -> list[str]:
     return lines + [""]
 
 
-def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None = None) -> list[list[str]]:
+def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None = None
+                    ) -> tuple[list[list[str]], dict[str, tuple[float, float]]]:
     """Each Duckietown trajectory scored three ways: as in the main table (GT y < 0 excluded), on the GT
     clock (``offset`` s added to the camera stamps), and on the GT clock without the GT poses that fail
     :func:`gt_quality.gt_consistent`: lateral MAE, heading MAE (rad), longitudinal RMSE, max error (m); the
     heading against the GT's direction of motion (:func:`gt_quality.estimate_heading_vs_motion`); and, with
     the image ``check`` (:func:`gt_quality.image_check`), the heading MAE where the image agrees with the GT
-    heading and where it does not (:func:`gt_quality.heading_where_image_agrees`)."""
+    heading and where it does not (:func:`gt_quality.heading_where_image_agrees`), also returned per back end
+    as (agree, disagree) heading MAE in rad."""
     from fgloc.formats.trajectory import read_tum
     gq = _tool("gt_quality", "eval")
-    rows = []
+    rows, agreement = [], {}
     for r in results:
         tum = Path(r.get("out", "")) / "trajectory.tum"
         if "error" in r or not tum.is_file():
@@ -210,25 +212,9 @@ def diagnostic_rows(results: list[dict], gt, offset: float, check: dict | None =
             a = gq.heading_where_image_agrees(est, check, check["gt"][:, 1] >= 0.0)
             cells.append(f"{a['agree']['n']}: {_f(a['agree']['heading_mae_rad'])} / "
                          f"{a['disagree']['n']}: {_f(a['disagree']['heading_mae_rad'])}")
+            agreement[r["backend"]] = (a["agree"]["heading_mae_rad"], a["disagree"]["heading_mae_rad"])
         rows.append(cells)
-    return rows
-
-
-def agreement_ranges(results: list[dict], check: dict) -> dict:
-    """``agree_range`` / ``disagree_range``: the smallest and largest heading MAE (rad, as "a-b") of the
-    ``results``' estimates on the frames where the image check agrees with the GT heading, and where it does not."""
-    from fgloc.formats.trajectory import read_tum
-    gq = _tool("gt_quality", "eval")
-    agree, disagree = [], []
-    for r in results:
-        tum = Path(r.get("out", "")) / "trajectory.tum"
-        if "error" in r or not tum.is_file():
-            continue
-        a = gq.heading_where_image_agrees(read_tum(tum), check, check["gt"][:, 1] >= 0.0)
-        agree.append(a["agree"]["heading_mae_rad"])
-        disagree.append(a["disagree"]["heading_mae_rad"])
-    span = lambda v: f"{min(v):.3f}-{max(v):.3f}" if v else "-"  # noqa: E731
-    return {"agree_range": span(agree), "disagree_range": span(disagree)}
+    return rows, agreement
 
 
 # (label, overrides, shares the first run's VO + masks pass: its overrides change only the pose graph, camera)
@@ -399,15 +385,16 @@ def main() -> None:
                                        duck["clock_offset_s"])
         figure = {"figure": "duckietown_camera_vs_gt.png", "figure_frames": ", ".join(
             f"{ts:.1f} s ({math.degrees(math.remainder(hg - he, math.tau)):+.0f} deg)" for _, ts, hg, he in tiles)}
+    rows, by_backend = diagnostic_rows([r for r in results if r["job"] == "duckietown"], rec.groundtruth,
+                                       duck["clock_offset_s"], check)
+    span = lambda v: f"{min(v):.3f}-{max(v):.3f}" if v else "-"  # noqa: E731  (localised back ends' range)
     diag = {**figure, "offset": duck["clock_offset_s"], "corr": duck["clock_corr"], "n_frames": len(ok),
             "image_judged": agreement["judged"], "image_agree": agreement["agree"],
             "image_offset_deg": agreement["offset_mae_deg"],
             "n_inconsistent": int((~ok).sum()),
             "gt_heading_vs_motion_rad": gq.heading_vs_motion_mae(rec.groundtruth, lambda p: p[:, 1] >= 0.0),
-            "rows": diagnostic_rows([r for r in results if r["job"] == "duckietown"], rec.groundtruth,
-                                    duck["clock_offset_s"], check),
-            **agreement_ranges([r for r in results if r["job"] == "duckietown" and r["backend"] != "odometry"],
-                               check)}
+            "rows": rows, "agree_range": span([a for b, (a, _) in by_backend.items() if b != "odometry"]),
+            "disagree_range": span([d for b, (_, d) in by_backend.items() if b != "odometry"])}
     print(json.dumps({k: v for k, v in diag.items() if k != "rows"}, indent=1))
     bench = _tool("bench_mapping", "eval")
     with tempfile.TemporaryDirectory() as tmp:  # the shared pass: tracked by the first run, read by the others
