@@ -136,6 +136,7 @@ backend:
   odometry_fallback_xy: 0.1  # sigma of a failed odometry step (constant-velocity guess), x and y, m
   odometry_fallback_yaw: 0.05  # sigma of a failed odometry step, yaw, rad
   odometry_fallback_curvature: 0.0  # a constant-velocity guess may miss a turn begun or ended in it: std of the path's curvature, 1/m; the guess of distance d then has heading std += this x d and sideways std += this x d^2 / 2 (0 = off: only the sigmas relative to the guessed motion)
+  odometry_fallback_window: 0.0  # the constant-velocity guess's velocity: mean of the good VO steps of the last this many seconds (0 = the last good step alone, whose yaw noise a long gap multiplies)
   gate_chi2: 16.27  # Mahalanobis gate on pose factors against the prediction (chi2, 3 dof; 16.27 = 99.9 %); null = no gate
   gate_reset_after: 30  # after this many gated pose factors in a row that agree with each other, accept them without the robust kernel until one passes the gate (the graph is lost)
   relinearize_threshold: 0.01  # iSAM2 relinearisation threshold (tangent units)

@@ -6,7 +6,7 @@
 #   python tools/with_camera.py ../shared/data/duckietown-autobot04 configs/cameras/duckietown-autobot04-rigid.yaml \
 #       --out /tmp/duck-rigid
 # With the vanishing-point-only camera (configs/cameras/duckietown-autobot04.yaml, fleet intrinsics: the one map
-# building uses) add --set monitor.stale_frames=false (see monitor below).
+# building uses) add --set monitor.stale_frames=false --set backend.odometry_fallback_window=0 (see below).
 # Every length is the kart default (configs/default.yaml) scaled to the robot unless a comment says why not;
 # keys not given keep their defaults.
 bev:
@@ -54,11 +54,16 @@ backend:
   odometry_fallback_xy: 0.01
   gate_reset_after: 5  # 0.2 s of PF poses that agree with each other outside the gate: the graph is the lost one
                        # (30: the graph stayed 0.3-0.4 m behind a right PF for 1 s after the first corner)
+  odometry_fallback_window: 0.3  # guess across the 0.75 s gap after the first stall with the mean of 0.3 s of VO steps, not
+                                 # the last one's yaw rate (it turned the graph 35 deg where the robot turned 8): first-turn
+                                 # error 0.16-0.29 -> 0.10-0.16 m over 9 seed runs. Needs the capture clock: with stale
+                                 # frames' stamps as given (the vanishing-point camera's rows) it lost 5 of 9 runs
 mapping:
   resolution: 0.005
 monitor:
   stale_frames: true  # re-time the 3 stale frames after each of the two stalls (fgloc/stamps.py). With the camera of
-                      # fitted intrinsics: 9 of 9 VO x PF seed runs hold, iSAM2 heading MAE 0.125 against 0.136 rad and max
-                      # error 0.28 against 0.35 m on average (eval/realdata.py, rows duckietown-seeds / -noclock-seeds);
-                      # with the vanishing-point camera 3 of 9 are lost (duckietown-vp-clock-seeds): off there
+                      # fitted intrinsics and backend.odometry_fallback_window: 9 of 9 VO x PF seed runs hold, iSAM2
+                      # heading MAE 0.128 against 0.136 rad, max error 0.26 against 0.35 m on average (eval/realdata.py,
+                      # rows duckietown-seeds / duckietown-noclock-seeds, both off); with the vanishing-point camera 3 of 9
+                      # are lost (duckietown-vp-clock-seeds): off there
   detect_occluders: false  # the plain dark floor reads as "occluded" on 79 of 816 frames; with the check: kalman lost, isam2 lateral MAE 4.9 cm; without: 3.0 / 3.0 cm

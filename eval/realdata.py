@@ -46,7 +46,7 @@ DOCS = REPO / "docs" / "results" / "realdata"
 SUITE = REPO / "eval" / "suites" / "realdata.yaml"
 CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04-rigid.yaml"  # localisation: intrinsics fitted too
 CAMERA_VP = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"    # vanishing point only: map building
-VP_SET = ["monitor.stale_frames=false"]  # the vanishing-point camera's runs (suite jobs duckietown-vp*)
+VP_SET = ["monitor.stale_frames=false", "backend.odometry_fallback_window=0"]  # the vanishing-point camera's runs
 HEIGHT_SCALE = 0.21 / 0.236  # map lane width / BEV lane width (eval/calib_report.py)
 TARGETS = {"lateral_mae_m": 0.05, "heading_mae_rad": 0.05, "longitudinal_rmse_m": 0.15, "max_error_m": 0.15}
 
@@ -266,7 +266,8 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
           "length, principal point, k1, k2, roll) calibrated from the images (`configs/cameras/duckietown-autobot04-rigid.yaml`, "
           "`fgloc calibrate bev --intrinsics`, fgloc/rigidity.py), with `configs/duckietown.yaml` as it is (capture "
           "clock on). `duckietown-vp` = the vanishing-point-only camera (`configs/cameras/duckietown-autobot04.yaml`, "
-          "fleet intrinsics; the map-building camera), capture clock off (`--set monitor.stale_frames=false`). "
+          "fleet intrinsics; the map-building camera), capture clock off and the last-step motion guess (`--set "
+          "monitor.stale_frames=false --set backend.odometry_fallback_window=0`). "
           "`duckietown-h089` = that camera with its height x 0.21/0.236 (tools/with_camera.py --height-scale)."), "",
           "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     md += ["| " + " | ".join(r) + " |" for r in localisation_rows([r for r in results if "group" not in r])]

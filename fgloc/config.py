@@ -261,6 +261,9 @@ class BackendConfig(Section):
         0.0, ge=0, description="a constant-velocity guess may miss a turn begun or ended in it: std of the path's "
         "curvature, 1/m; the guess of distance d then has heading std += this x d and sideways std += this x d^2 / 2 "
         "(0 = off: only the sigmas relative to the guessed motion)")
+    odometry_fallback_window: float = Field(
+        0.0, ge=0, description="the constant-velocity guess's velocity: mean of the good VO steps of the last this many "
+        "seconds (0 = the last good step alone, whose yaw noise a long gap multiplies)")
     gate_chi2: float | None = Field(
         16.27, gt=0, description="Mahalanobis gate on pose factors against the prediction (chi2, 3 dof; "
                                  "16.27 = 99.9 %); null = no gate")

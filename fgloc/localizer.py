@@ -95,11 +95,13 @@ class MotionFallback:
     """
 
     def __init__(self, floor_xy: float, floor_yaw: float, rel_sigma: tuple[float, float, float] = (0.3, 0.15, 0.3),
-                 curvature: float = 0.0):
+                 curvature: float = 0.0, window: float = 0.0):
         self.floor = np.array([floor_xy, floor_xy, floor_yaw])
         self.rel = np.asarray(rel_sigma, float)   # std per unit of guessed motion (forward, left, yaw)
         self.curvature = float(curvature)         # std of the path's curvature over a guess, 1/m
-        self.velocity = np.zeros(3)               # last good VO motion per second, vehicle frame
+        self.window = float(window)               # s of good steps the velocity averages (0: the last one)
+        self.velocity = np.zeros(3)               # recent good VO motion per second, vehicle frame
+        self._good: list[tuple[float, np.ndarray, float]] = []  # (t, delta, dt) of the good steps in the window
         self.pending: list[tuple[float, np.ndarray, np.ndarray]] = []  # guesses since the last good step
         self.t: float | None = None               # time of the previous frame
 
@@ -113,7 +115,8 @@ class MotionFallback:
                 if tg > t_ref + 1e-6:             # guesses inside the span VO has now measured
                     acc, acc_cov = compose_with_cov(acc, acc_cov, g, gcov)
             self.pending = []
-            self.velocity = step.delta / max(step.dt, 1e-6)
+            self._good = [g for g in self._good if g[0] > t - self.window] + [(t, step.delta, step.dt)]
+            self.velocity = (sum(g[1] for g in self._good) / max(sum(g[2] for g in self._good), 1e-6))
             if not np.any(acc):
                 return step.delta, step.cov
             return between(acc, step.delta), step.cov + acc_cov
@@ -159,7 +162,7 @@ class Localizer:
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
         b = config.backend
         self._motion = MotionFallback(b.odometry_fallback_xy, b.odometry_fallback_yaw,
-                                      curvature=b.odometry_fallback_curvature)
+                                      curvature=b.odometry_fallback_curvature, window=b.odometry_fallback_window)
         self._pf_t: float | None = None  # when the particles were last moved
         self._seen_t: float | None = None  # time of the last usable image
         # the map's own error: reported, never fused (it does not average out)

@@ -212,6 +212,29 @@ def test_a_guess_across_a_turn_begun_in_a_gap_is_covered_only_with_the_curvature
     assert d2[4.0] < 16.27
 
 
+def test_the_guess_over_a_gap_takes_the_mean_velocity_of_the_window():
+    """Ten good steps of 13 mm, yaw alternating +1.7 / -0.3 deg (a VO's per-step yaw noise around a gentle
+    turn), then a 0.75 s gap: with ``window`` 0 the guess extrapolates the last step's yaw rate (+1.7 deg per
+    33 ms: 39 deg over the gap); with ``window`` 0.3 s the mean of the steps in it (+0.7 deg per step: 16 deg),
+    the same forward speed either way."""
+    from fgloc.localizer import MotionFallback
+    from fgloc.odometry import OdometryStep
+
+    dt, gap = 0.033, 0.75
+    yaws = np.radians([1.7 if k % 2 else -0.3 for k in range(10)])
+    guesses = {}
+    for window in (0.0, 0.3):
+        m = MotionFallback(0.01, 0.05, window=window)
+        m.step(0.0, None)
+        for k, yaw in enumerate(yaws):
+            t = (k + 1) * dt
+            m.step(t, OdometryStep(t=t, dt=dt, delta=np.array([0.013, 0.0, yaw]), cov=np.eye(3) * 1e-6,
+                                   n_inliers=100, ok=True))
+        guesses[window], _ = m.step(10 * dt + gap, None)
+    assert guesses[0.0] == pytest.approx([0.013 / dt * gap, 0.0, yaws[-1] / dt * gap])
+    assert guesses[0.3] == pytest.approx([0.013 / dt * gap, 0.0, np.radians(0.7) / dt * gap], rel=1e-6)
+
+
 def test_localize_keeps_every_event_in_events_csv(sim_clip, tmp_path):
     """A blind spell (black frames) is reported frame by frame: each of the Localizer's events is a row of
     events.csv (frame, time, text) and summary.json counts them by kind."""

@@ -25,7 +25,8 @@ from fgloc.formats.recording import read_recording
 CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"  # vanishing point only (fleet intrinsics)
 CAMERA_LOC = REPO / "configs" / "cameras" / "duckietown-autobot04-rigid.yaml"  # the localisation camera
 CONFIG = REPO / "configs" / "duckietown.yaml"
-NO_CLOCK = ["--set", "monitor.stale_frames=false"]  # as the suite runs the vanishing-point camera
+VP_SETTINGS = ["monitor.stale_frames=false", "backend.odometry_fallback_window=0"]  # the suite's for that camera
+NO_CLOCK = [arg for kv in VP_SETTINGS for arg in ("--set", kv)]
 N_FRAMES = 42
 LATERAL_MAE_BOUND = 0.02       # m (measured 0.0065; issue-11 target 0.05)
 HEADING_MAE_BOUND = 0.05       # rad (measured 0.033; the issue-11 target)
@@ -33,7 +34,8 @@ LONGITUDINAL_RMSE_BOUND = 0.10  # m (measured 0.032; issue-11 target 0.15)
 MAX_ERROR_BOUND = 0.15         # m (measured 0.068; the issue-11 "always within")
 CORNER_FRAMES, AFTER_CORNER_FRAME = 130, 85
 AFTER_CORNER_MAX_ERROR = 0.10  # m: frames 85-130 (measured 0.041-0.044 over odometry.seed 0-2; 0.39 with gate_reset_after 30)
-CLOCK_MAX_ERROR = 0.35        # m: localisation camera + capture clock, frames 0-129 (measured 0.29)
+CLOCK_MAX_ERROR = 0.20        # m: localisation camera, clock, window guess, frames 0-129 (measured 0.131; 0.289 with
+                               # backend.odometry_fallback_window 0: the guess over the gap turned the graph 35 deg)
 STOP_LINE_FRAMES = (300, 420)
 STOP_LINE_MAX_ERROR = 0.35     # m (measured 0.15 / 0.30 / 0.30 over odometry.seed 0-2; 0.76 before, lost)
 DASH_FRAMES = (330, 345, 360, 470, 480)  # dashed centre tape in view
@@ -139,7 +141,7 @@ def test_stop_line_straight_is_not_lost():
     gt = rec.groundtruth
     a, b = STOP_LINE_FRAMES
     start = gt.poses[np.argmin(np.abs(gt.t - rec.timestamps[a]))]
-    loc = Localizer(load_config(CONFIG), read_camera(CAMERA), rec.load_map(), start, [0.03, 0.03, 0.05])
+    loc = Localizer(load_config(CONFIG, VP_SETTINGS), read_camera(CAMERA), rec.load_map(), start, [0.03, 0.03, 0.05])
     err = []
     for frame in rec.frames(a, b):
         est = loc.process(frame.image, frame.t)
@@ -182,9 +184,10 @@ def test_realdata_suite_and_configs_load():
     main, vp = jobs["duckietown"], jobs["duckietown-vp"]
     assert main["recording"].endswith("-rigid") and main["backends"] == vp["backends"] == [
         "odometry", "kalman", "isam2", "smooth"]
-    assert "set" not in main and vp["set"] == ["monitor.stale_frames=false"] and vp["recording"].endswith("-cal")
-    for group, base in (("duckietown-seeds", []), ("duckietown-noclock-seeds", ["monitor.stale_frames=false"]),
-                        ("duckietown-vp-seeds", ["monitor.stale_frames=false"]), ("duckietown-vp-clock-seeds", [])):
+    vp_set = VP_SETTINGS
+    assert "set" not in main and vp["set"] == vp_set and vp["recording"].endswith("-cal")
+    for group, base in (("duckietown-seeds", []), ("duckietown-noclock-seeds", vp_set),
+                        ("duckietown-vp-seeds", vp_set), ("duckietown-vp-clock-seeds", [])):
         runs = [j for j in suite["jobs"] if j.get("group") == group]
         assert len(runs) == 9 and all(j["backends"] == ["isam2"] for j in runs)
         assert {tuple(j["set"]) for j in runs} == {tuple(base + [f"odometry.seed={v}", f"pf.seed={p}"])
@@ -215,8 +218,8 @@ def test_localisation_camera_with_the_capture_clock_through_the_first_corner(tmp
     """configs/duckietown.yaml as it is (capture clock on) with the localisation camera, frames 0-129: the three
     frames after the 0.8 s stall (43-45) are listed in summary.json and written to trajectory.tum 0.73-0.77 s
     before their stamps, one frame interval apart after frame 42 (every other frame keeps its stamp); the
-    estimate stays near the GT through the stall and the first corner (measured: max error 0.29 m at frame 74,
-    in the blurred frames 71-75 the monitor skips, 0.053 m after the corner)."""
+    estimate stays near the GT through the stall's gap and the first corner (measured: max error 0.131 m at
+    frame 75, the last of the blurred frames 71-75 the monitor skips; 0.055 m after the corner)."""
     from fgloc.formats.trajectory import read_tum
     from fgloc.metrics import associate
 

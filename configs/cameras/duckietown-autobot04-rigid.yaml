@@ -6,7 +6,7 @@
 # Checked by python eval/calib_report.py --camera THIS_FILE (map paint at GT poses: contrast 32.9 grey levels, 27.6 with the
 # fleet intrinsics; BEV lane width 0.222 m near and far, map 0.21 m: the metric scale is ~6 % large, 12 %
 # with the fleet intrinsics; the height is left as given). The localisation camera of configs/duckietown.yaml
-# (eval/realdata.py rows duckietown: with the capture clock, iSAM2 heading MAE 0.125 rad, max error 0.28 m over
+# (eval/realdata.py rows duckietown: with the capture clock, iSAM2 heading MAE 0.128 rad, max error 0.26 m over
 # 9 seed runs, against 0.139 / 0.39 with the vanishing-point camera); map building fails with it (README,
 # Duckietown): the vanishing-point-only configs/cameras/duckietown-autobot04.yaml builds the map.
 # The command's own record:

@@ -8,8 +8,9 @@
 # Scoring excludes GT poses with y < 0 (a watchtower error, see ../shared/data/README.md).
 # The -seeds jobs sweep the VO RANSAC seed and the PF seed (3 x 3 runs): whether a result holds up or
 # is one lucky sample. The vanishing-point camera runs with the capture clock off (monitor.stale_frames,
-# on in configs/duckietown.yaml): with it on, some of its seed runs are lost (duckietown-vp-clock-seeds);
-# duckietown-noclock-seeds: the localisation camera with the clock off (what the clock adds).
+# on in configs/duckietown.yaml) and the last-step motion guess (backend.odometry_fallback_window 0, 0.3 in
+# the config): with the clock on, some of its seed runs are lost (duckietown-vp-clock-seeds).
+# duckietown-noclock-seeds: the localisation camera with the vanishing-point camera's two settings (what they cost).
 # KITTI has no map: its odometry drift is measured by eval/realdata.py directly (fgloc.odometry.drift).
 name: real data
 jobs:
@@ -27,20 +28,20 @@ jobs:
 - name: duckietown-noclock-seeds
   recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-rigid
   config: configs/duckietown.yaml
-  set: [monitor.stale_frames=false]
+  set: [monitor.stale_frames=false, backend.odometry_fallback_window=0]
   sweep: {odometry.seed: [0, 1, 2], pf.seed: [0, 1, 2]}
   eval: {exclude_y_below: 0.0}
   backends: [isam2]
 - name: duckietown-vp
   recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
   config: configs/duckietown.yaml
-  set: [monitor.stale_frames=false]
+  set: [monitor.stale_frames=false, backend.odometry_fallback_window=0]
   eval: {exclude_y_below: 0.0}
   backends: [odometry, kalman, isam2, smooth]
 - name: duckietown-vp-seeds
   recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
   config: configs/duckietown.yaml
-  set: [monitor.stale_frames=false]
+  set: [monitor.stale_frames=false, backend.odometry_fallback_window=0]
   sweep: {odometry.seed: [0, 1, 2], pf.seed: [0, 1, 2]}
   eval: {exclude_y_below: 0.0}
   backends: [isam2]
@@ -53,6 +54,6 @@ jobs:
 - name: duckietown-h089
   recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-h089
   config: configs/duckietown.yaml
-  set: [monitor.stale_frames=false]
+  set: [monitor.stale_frames=false, backend.odometry_fallback_window=0]
   eval: {exclude_y_below: 0.0}
   backends: [isam2]
