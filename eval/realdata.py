@@ -124,6 +124,18 @@ def _f(v, digits: int = 3) -> str:
     return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.{digits}f}"
 
 
+# the issue-11 figures of a suite result: name -> (dotted key, scale to the table's unit)
+FIGURES = {"lateral": ("metrics.vehicle_frame.lateral_m.mae", 1.0),
+           "heading": ("metrics.vehicle_frame.heading_deg.mae", math.pi / 180),
+           "longitudinal": ("metrics.vehicle_frame.longitudinal_m.rmse", 1.0),
+           "max": ("metrics.ate.translation_m.max", 1.0)}
+
+
+def _figure(r: dict, name: str):
+    key, scale = FIGURES[name]
+    return _num(r, *key.split("."), scale=scale)
+
+
 def localisation_rows(results: list[dict]) -> list[list[str]]:
     rows = []
     for r in results:
@@ -132,10 +144,7 @@ def localisation_rows(results: list[dict]) -> list[list[str]]:
             continue
         m = r.get("metrics", {})
         fr = m.get("frames", {})
-        lat = _num(m, "vehicle_frame", "lateral_m", "mae")
-        hdg = _num(m, "vehicle_frame", "heading_deg", "mae", scale=math.pi / 180)
-        lon = _num(m, "vehicle_frame", "longitudinal_m", "rmse")
-        mx = _num(m, "ate", "translation_m", "max")
+        lat, hdg, lon, mx = (_figure(r, k) for k in ("lateral", "heading", "longitudinal", "max"))
         ok = all(v is not None for v in (lat, hdg, lon, mx)) and lat < TARGETS["lateral_mae_m"] and \
             hdg < TARGETS["heading_mae_rad"] and lon < TARGETS["longitudinal_rmse_m"] and mx < TARGETS["max_error_m"]
         rows.append([r["job"], r["backend"], (f"{fr.get('used', '-')}/{fr.get('associated', '-')} "
@@ -145,16 +154,9 @@ def localisation_rows(results: list[dict]) -> list[list[str]]:
     return rows
 
 
-SEED_KEYS = {"lateral": ("metrics.vehicle_frame.lateral_m.mae", 1.0),
-             "heading": ("metrics.vehicle_frame.heading_deg.mae", math.pi / 180),
-             "longitudinal": ("metrics.vehicle_frame.longitudinal_m.rmse", 1.0),
-             "max": ("metrics.ate.translation_m.max", 1.0)}
-
-
 def _held(r: dict) -> bool:
     """A run that was not lost: lateral MAE and longitudinal RMSE within the issue-11 targets."""
-    lat = _num(r, "metrics", "vehicle_frame", "lateral_m", "mae")
-    lon = _num(r, "metrics", "vehicle_frame", "longitudinal_m", "rmse")
+    lat, lon = _figure(r, "lateral"), _figure(r, "longitudinal")
     return lat is not None and lon is not None and lat < TARGETS["lateral_mae_m"] and lon < TARGETS["longitudinal_rmse_m"]
 
 
@@ -173,10 +175,10 @@ def seed_lines(results: list[dict]) -> list[str]:
              "| job | runs held / run | lateral MAE m | heading MAE rad | longitudinal RMSE m | max error m | "
              "lost runs: lateral MAE m |", "|---|---|---|---|---|---|---|"]
     for g in groups:
-        s = group_summary(results, g, SEED_KEYS, keep=_held)
+        s = group_summary(results, g, FIGURES, keep=_held)
         cell = lambda k: "-" if not s[k]["values"] else (  # noqa: E731
             f"{s[k]['mean']:.3f} [{s[k]['min']:.3f}, {s[k]['max']:.3f}]")
-        lost = [_f(_num(r, "metrics", "vehicle_frame", "lateral_m", "mae")) for r in results
+        lost = [_f(_figure(r, "lateral")) for r in results
                 if r.get("group") == g and "error" not in r and not _held(r)]
         lines.append(f"| {g} | {s['kept']} / {s['runs']} | {cell('lateral')} | {cell('heading')} | "
                      f"{cell('longitudinal')} | {cell('max')} | {', '.join(lost) or '-'} |")

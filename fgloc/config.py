@@ -371,9 +371,9 @@ class MonitorConfig(Section):
     stale_frames: bool = Field(
         False, description="re-time stale frames (fgloc.stamps.CaptureClock): after a stall in the stamps, frames "
         "whose image changed no more than usual were taken before it and get the previous time + one frame "
-        "interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). Off: on that run the "
-        "re-timed 0.76 / 0.92 s gaps, which VO cannot match across, lost the iSAM2 run in the oncoming lane on 3 of 3 "
-        "PF seeds, and with pf.paint_classes and backend.odometry_fallback_curvature 4 on 1 of 3 VO seeds (README)")
+        "interval, until the image jumps (the Duckietown run: 3 frames after each of its 2 stalls). On in "
+        "configs/duckietown.yaml with the camera of fitted intrinsics; with the vanishing-point-only camera the re-timed "
+        "0.76 / 0.92 s gaps, which VO cannot match across, lose 3 of 9 seed runs (README, real recordings)")
     stall_factor: float = Field(3.0, gt=1, description="a stamp step over this many median frame intervals is a stall")
     stale_change_factor: float = Field(
         2.0, gt=1, description="an image change (mean grey difference of 80x60 thumbnails) over this many times the "

@@ -23,10 +23,10 @@ a frame's change is already 7 grey levels and 18 frames of motion give 14 (1.96x
 (tests/test_odometry.py uses a 27-frame jump, 2.2x). Duckietown: 5.5x and 4.2x (`fgloc localize ... --set
 monitor.stale_frames=true` logs each stale frame and each jump).
 
-Off by default (``monitor.stale_frames``): with the Duckietown frames re-timed, the Localizer meets real
-0.76 / 0.92 s gaps that VO cannot match across; with one paint class it lost the iSAM2 run after the second
-on 3 of 3 PF seeds (in the oncoming lane), with ``pf.paint_classes`` and ``backend.odometry_fallback_curvature``
-4 on 1 of 3 VO seeds (README).
+Off by default (``monitor.stale_frames``); on in configs/duckietown.yaml. With the Duckietown frames re-timed,
+the Localizer meets real 0.76 / 0.92 s gaps that VO cannot match across: with the camera of fitted intrinsics
+and ``backend.odometry_fallback_window`` every VO x PF seed run holds and is better for it, with the
+vanishing-point-only camera 3 of 9 are lost (eval/realdata.py seed sweeps; README, real recordings).
 """
 from __future__ import annotations
 
