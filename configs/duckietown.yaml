@@ -42,6 +42,11 @@ pf:
   failed_step_sigma: [0.015, 0.005, 0.03]
   multimodal_separation_m: 0.1
   recovery_sigma: [0.03, 0.1]
+  gap_sigma: [0.1, 0.05, 0.05]  # the bridge over the 0.92 s stall (the robot drives ~0.37 m in it): the kart's 0.5 m along the road
+                                # and 0.2 m across (a Duckietown lane is 0.21 m) spread the cloud over the look-alike straight
+                                # after it; over 15 VO x PF seed runs the error at 9-10.6 s went 0.14-0.99 m (5 over 0.25) ->
+                                # 0.20-0.24 m (the GT's own segment-start flaw), max error 0.23-0.99 -> 0.23-0.24 m
+                                # (eval/realdata.py, rows duckietown-seeds and duckietown-heldout-seeds)
 kalman:
   accel_sigma: 0.2
   gate_chi2: null      # the paper's filter: with this config's tight pose sigmas the gate rejected good fixes

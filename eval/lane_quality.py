@@ -27,12 +27,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def truth_mask(lane_map, grid: BevGrid, pose: np.ndarray, valid: np.ndarray) -> np.ndarray:
     """The map's paint at the BEV pixels seen from ``pose``."""
-    cr = np.rint(lane_map.world_to_pixel(transform_points(pose, grid.vehicle_points().reshape(-1, 2)))).astype(int)
-    h, w = lane_map.image.shape
-    inside = (cr[:, 0] >= 0) & (cr[:, 0] < w) & (cr[:, 1] >= 0) & (cr[:, 1] < h)
-    truth = np.zeros(len(cr), bool)
-    truth[inside] = lane_map.image[cr[inside, 1], cr[inside, 0]] > 127
-    return truth.reshape(grid.shape) & valid
+    return (lane_map.sample(transform_points(pose, grid.vehicle_points())) > 127) & valid
 
 
 def precision_recall(mask: np.ndarray, truth: np.ndarray, tol_px: int = 2) -> tuple[float, float]:

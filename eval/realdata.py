@@ -169,7 +169,8 @@ def seed_lines(results: list[dict]) -> list[str]:
         return []
     lines = ["## How far one run stands for the method: VO and PF seed sweeps (iSAM2)", "",
              ("Each row: the job of the same name without `-seeds`, run with `odometry.seed` (the VO's RANSAC) and "
-              "`pf.seed` each 0, 1, 2 (9 runs; 0 / 0 is the main table's run of that job where it has one). Held = lateral MAE and longitudinal RMSE "
+              "`pf.seed` each 0, 1, 2 (9 runs; 0 / 0 is the main table's run of that job where it has one); `-heldout-seeds`: "
+              "VO seeds 3-4 x PF seeds 3-5 (6 runs), seeds no setting was chosen on. Held = lateral MAE and longitudinal RMSE "
               "within the issue-11 targets (a lost run sits in the oncoming lane or a road away). Cells: mean "
               "[min, max] over the runs that held; lost runs' lateral MAE in the last column."), "",
              "| job | runs held / run | lateral MAE m | heading MAE rad | longitudinal RMSE m | max error m | "

@@ -130,6 +130,16 @@ def test_map_round_trip_and_pixel_convention(tmp_path):
     np.testing.assert_allclose((M @ [2.0, 3.0, 1.0])[:2], back.world_to_pixel([2.0, 3.0]))
 
 
+
+def test_map_sample_reads_the_nearest_pixel_of_any_layer(tmp_path):
+    _, m = _map(tmp_path)          # paint rows 10-11 = y 3.3-3.5 m; 0.1 m pixels from (-1.0, 0.5)
+    xy = np.array([[[0.05, 3.37], [0.0, 1.0]], [[-5.0, 3.4], [4.94, 3.43]]])
+    np.testing.assert_array_equal(m.sample(xy), [[255, 0], [0, 255]])   # shape kept; off the map: 0
+    field = np.arange(m.image.size, dtype=np.float32).reshape(m.image.shape)
+    assert m.sample([0.07, 3.33], field, np.inf) == field[11, 10]        # the pixel centred at (0.05, 3.35)
+    assert m.sample([[-1.5, 0.0]], field, np.inf)[0] == np.inf
+
+
 def test_map_negate(tmp_path):
     folder, m = _map(tmp_path)
     y = yaml.safe_load((folder / "map.yaml").read_text())

@@ -34,6 +34,9 @@ LONGITUDINAL_RMSE_BOUND = 0.10  # m (measured 0.032; issue-11 target 0.15)
 MAX_ERROR_BOUND = 0.15         # m (measured 0.068; the issue-11 "always within")
 CORNER_FRAMES, AFTER_CORNER_FRAME = 130, 85
 AFTER_CORNER_MAX_ERROR = 0.10  # m: frames 85-130 (measured 0.041-0.044 over odometry.seed 0-2; 0.39 with gate_reset_after 30)
+STALL_FRAMES, AFTER_STALL_FRAME = 290, 200  # the second stall (0.92 s after frame 163), then the straight to 10.6 s
+AFTER_STALL_MAX_ERROR = 0.30  # m: frames 200-290, GT y >= 0, VO seed 4 / PF seed 5 (measured 0.20; 0.99 with the kart's
+                              # pf.gap_sigma [0.5, 0.2, 0.05], whose cloud settled 0.6 m back on the straight after the stall)
 CLOCK_MAX_ERROR = 0.20        # m: localisation camera, clock, window guess, frames 0-129 (measured 0.131; 0.289 with
                                # backend.odometry_fallback_window 0: the guess over the gap turned the graph 35 deg)
 STOP_LINE_FRAMES = (300, 420)
@@ -67,6 +70,24 @@ def test_with_camera_refuses_a_foreign_folder(tmp_path):
     (tmp_path / "other.txt").write_text("x")
     with pytest.raises(FileExistsError, match="holds no recording.yaml"):
         _with_camera()(src, CAMERA, tmp_path)
+
+
+def test_localisation_setup_bridges_the_second_stall(tmp_path_factory):
+    """configs/duckietown.yaml as it is with the localisation camera, frames 0-289, on a VO / PF seed pair no
+    setting was chosen on: after the 0.92 s stall (frames 161-163 stale, the robot drives ~0.37 m unseen) the
+    PF's bridge along the routes (``pf.gap_sigma``) keeps the cloud near the guessed distance, so the straight
+    after it, whose dashes do not fix the position along the road, cannot hold it off (GT y < 0 unscored)."""
+    from fgloc.formats.trajectory import read_tum
+    from fgloc.metrics import associate
+
+    sets = ["--set", "odometry.seed=4", "--set", "pf.seed=5"]
+    src, out = _localize(tmp_path_factory, "stall", STALL_FRAMES, CAMERA_LOC, sets)
+    rec = read_recording(src)
+    a = associate(read_tum(out / "trajectory.tum"), rec.groundtruth)
+    scored = (a.t >= rec.timestamps[AFTER_STALL_FRAME]) & (a.gt[:, 1] >= 0)
+    err = np.hypot(*(a.est[scored, :2] - a.gt[scored, :2]).T)
+    assert scored.sum() >= 40
+    assert err.max() < AFTER_STALL_MAX_ERROR
 
 
 def _localize(tmp_path_factory, name: str, frames: int, camera=CAMERA, sets=NO_CLOCK):
@@ -192,6 +213,9 @@ def test_realdata_suite_and_configs_load():
         assert len(runs) == 9 and all(j["backends"] == ["isam2"] for j in runs)
         assert {tuple(j["set"]) for j in runs} == {tuple(base + [f"odometry.seed={v}", f"pf.seed={p}"])
                                                    for v in range(3) for p in range(3)}
+    held_out = [j for j in suite["jobs"] if j.get("group") == "duckietown-heldout-seeds"]
+    assert {tuple(j["set"]) for j in held_out} == {(f"odometry.seed={v}", f"pf.seed={p}")  # seeds no setting saw
+                                                   for v in (3, 4) for p in (3, 4, 5)}
     assert all(j["eval"] == {"exclude_y_below": 0.0} for j in suite["jobs"])
     duck, kitti = load_config(CONFIG), load_config(REPO / "configs" / "kitti.yaml")
     assert (duck.bev.x_max - duck.bev.x_min) / duck.bev.resolution == pytest.approx(240, abs=1e-6)

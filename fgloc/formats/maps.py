@@ -57,6 +57,17 @@ class LaneMap:
         row = self.height - (xy[..., 1] - self.origin[1]) / self.resolution - 0.5
         return np.stack([col, row], axis=-1)
 
+    def sample(self, xy, layer: np.ndarray | None = None, outside=0) -> np.ndarray:
+        """Values of ``layer`` (any (H, W) array on this map's grid; default the paint :attr:`image`) at the
+        nearest pixel of each map-frame point (..., 2); ``outside`` for points off the map."""
+        layer = self.image if layer is None else layer
+        xy = np.asarray(xy, float)
+        cr = np.rint(self.world_to_pixel(xy.reshape(-1, 2))).astype(int)
+        inside = (cr[:, 0] >= 0) & (cr[:, 0] < self.width) & (cr[:, 1] >= 0) & (cr[:, 1] < self.height)
+        out = np.full(len(cr), outside, dtype=np.result_type(layer.dtype, np.min_scalar_type(outside)))
+        out[inside] = layer[cr[inside, 1], cr[inside, 0]]
+        return out.reshape(xy.shape[:-1])
+
     def pixel_to_world(self, cr) -> np.ndarray:
         cr = np.asarray(cr, float)
         x = self.origin[0] + (cr[..., 0] + 0.5) * self.resolution

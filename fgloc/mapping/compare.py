@@ -16,14 +16,6 @@ def _distance_to_paint(m: LaneMap, threshold: int) -> np.ndarray:
     return cv2.distanceTransform(not_paint, cv2.DIST_L2, cv2.DIST_MASK_PRECISE) * m.resolution
 
 
-def _sample(m: LaneMap, field: np.ndarray, xy: np.ndarray, outside: float) -> np.ndarray:
-    cr = np.rint(m.world_to_pixel(xy)).astype(int)
-    inside = (cr[:, 0] >= 0) & (cr[:, 0] < m.width) & (cr[:, 1] >= 0) & (cr[:, 1] < m.height)
-    out = np.full(len(xy), outside, np.float32)
-    out[inside] = field[cr[inside, 1], cr[inside, 0]]
-    return out
-
-
 def paint_distances(built: LaneMap, truth: LaneMap, observed: np.ndarray | None = None,
                     threshold: int = 128) -> dict[str, np.ndarray]:
     """Chamfer distances (m) between paint pixels (>= ``threshold``) of two maps in one frame, any grids:
@@ -34,9 +26,9 @@ def paint_distances(built: LaneMap, truth: LaneMap, observed: np.ndarray | None 
     rows, cols = np.nonzero(truth.image >= threshold)
     t_xy = truth.pixel_to_world(np.stack([cols, rows], -1).astype(float))
     seen = np.ones(built.image.shape, np.float32) if observed is None else observed.astype(np.float32)
-    t_xy = t_xy[_sample(built, seen, t_xy, 0.0) > 0]
-    return {"built_to_truth": _sample(truth, _distance_to_paint(truth, threshold), b_xy, np.inf),
-            "truth_to_built": _sample(built, _distance_to_paint(built, threshold), t_xy, np.inf)}
+    t_xy = t_xy[built.sample(t_xy, seen, 0) > 0]
+    return {"built_to_truth": truth.sample(b_xy, _distance_to_paint(truth, threshold), np.inf),
+            "truth_to_built": built.sample(t_xy, _distance_to_paint(built, threshold), np.inf)}
 
 
 def chamfer_summary(d: dict[str, np.ndarray]) -> dict[str, float]:
