@@ -46,7 +46,8 @@ pf:
                                 # and 0.2 m across (a Duckietown lane is 0.21 m) spread the cloud over the look-alike straight
                                 # after it; over 15 VO x PF seed runs the error at 9-10.6 s went 0.14-0.99 m (5 over 0.25) ->
                                 # 0.20-0.24 m (the GT's own segment-start flaw), max error 0.23-0.99 -> 0.23-0.24 m
-                                # (eval/realdata.py, rows duckietown-seeds and duckietown-heldout-seeds)
+                                # (eval/realdata.py, rows duckietown-seeds and duckietown-heldout-seeds); the kart's / 10,
+                                # [0.05, 0.02, 0.05], holds all 15 too (heading 0.128, longitudinal RMSE 0.057 m; these 0.127, 0.055)
 kalman:
   accel_sigma: 0.2
   gate_chi2: null      # the paper's filter: with this config's tight pose sigmas the gate rejected good fixes

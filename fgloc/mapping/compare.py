@@ -25,8 +25,8 @@ def paint_distances(built: LaneMap, truth: LaneMap, observed: np.ndarray | None 
     b_xy = built.pixel_to_world(np.stack([cols, rows], -1).astype(float))
     rows, cols = np.nonzero(truth.image >= threshold)
     t_xy = truth.pixel_to_world(np.stack([cols, rows], -1).astype(float))
-    seen = np.ones(built.image.shape, np.float32) if observed is None else observed.astype(np.float32)
-    t_xy = t_xy[built.sample(t_xy, seen, 0) > 0]
+    seen = np.ones(built.image.shape, bool) if observed is None else np.asarray(observed, bool)
+    t_xy = t_xy[built.sample(t_xy, seen, False)]  # inside the built map's seen region
     return {"built_to_truth": truth.sample(b_xy, _distance_to_paint(truth, threshold), np.inf),
             "truth_to_built": built.sample(t_xy, _distance_to_paint(built, threshold), np.inf)}
 
