@@ -6,7 +6,7 @@ pose (the ground truth, or an estimate with ``--poses``), each class region erod
 a few centimetres of pose error do not mix the classes. Printed per map class and per band of BEV rows
 (far to near): the hue percentiles and the share of its pixels each colour box of the config takes,
 for the config as is and for every ``--variant`` (a ``--set`` string). Duckietown's far red stop lines
-came out at hue 4-20 (median 9), a sixth of them yellow with the duckietown preset's boxes (red 0-8, yellow 15-40).
+came out at hue 5-20 (median 8), 15 % of them yellow with the duckietown preset's boxes (red 0-8, yellow 15-40).
 
     OMP_NUM_THREADS=1 python eval/paint_colours.py ../shared/data/duckietown-autobot04 \\
         --camera-file configs/cameras/duckietown-autobot04-rigid.yaml [--poses ESTIMATE.tum] [--variant "k=v;k=v"]
@@ -92,7 +92,7 @@ def main() -> None:
         raise SystemExit(f"{a.recording}: no ground truth; give --poses")
     data = collect(rec, cfg, poses, a.every, a.erode_px, read_camera(a.camera_file) if a.camera_file else None)
     names = {1: "white", 2: "yellow", 3: "red"}
-    variants = [cfg] + [load_config(a.config, v.split(";")) for v in a.variant]
+    detectors = [LaneDetector(c.lanes) for c in [cfg] + [load_config(a.config, v.split(";")) for v in a.variant]]
     for k, v in enumerate(["as configured"] + a.variant):
         print(f"v{k}: {v}")
     edges = np.linspace(0, BevGrid.from_config(cfg.bev).shape[0], BANDS + 1).astype(int)
@@ -102,9 +102,10 @@ def main() -> None:
             sel = d[(d[:, 3] >= r0) & (d[:, 3] < r1)]
             hue = np.where(sel[:, 0] >= 150, sel[:, 0] - 180, sel[:, 0])  # red wraps: 175 -> -5
             pct = np.percentile(hue, [5, 25, 50, 75, 95]) if len(hue) else [np.nan] * 5
-            parts = [" ".join(f"{k} {v:.2f}" for k, v in shares(LaneDetector(vc.lanes), sel).items()) for vc in variants]
+            parts = [" ".join(f"{k} {v:.2f}" for k, v in shares(det, sel).items()) for det in detectors]
             print(f"  BEV rows {r0:3d}-{r1:3d} n {len(sel):6d} hue p5/25/50/75/95 {' '.join(f'{p:3.0f}' for p in pct)} | "
                   + " | ".join(parts))
+
 
 if __name__ == "__main__":
     main()

@@ -46,7 +46,6 @@ DOCS = REPO / "docs" / "results" / "realdata"
 SUITE = REPO / "eval" / "suites" / "realdata.yaml"
 CAMERA = REPO / "configs" / "cameras" / "duckietown-autobot04-rigid.yaml"  # localisation: intrinsics fitted too
 CAMERA_VP = REPO / "configs" / "cameras" / "duckietown-autobot04.yaml"    # vanishing point only: map building
-VP_SET = ["monitor.stale_frames=false", "backend.odometry_fallback_window=0"]  # the vanishing-point camera's runs
 HEIGHT_SCALE = 0.21 / 0.236  # map lane width / BEV lane width (eval/calib_report.py)
 TARGETS = {"lateral_mae_m": 0.05, "heading_mae_rad": 0.05, "longitudinal_rmse_m": 0.15, "max_error_m": 0.15}
 
@@ -72,15 +71,21 @@ def prepare(workdir: Path) -> dict[str, Path]:
     return recs
 
 
+def vp_settings() -> list[str]:
+    """The vanishing-point camera's ``--set`` values: those of the suite's ``duckietown-vp`` job."""
+    from fgloc.suite import load_suite
+    return next(j["set"] for j in load_suite(SUITE)["jobs"] if j["name"] == "duckietown-vp")
+
+
 def vo_drift(recs: dict[str, Path]) -> list[dict]:
     """Dead-reckoning drift rows: (name, config, lengths, translation %, heading deg/100 m, end error);
     Duckietown rows also carry ``clock_offset_s`` / ``clock_corr`` (:func:`gt_quality.clock_offset`)."""
     gq = _tool("gt_quality", "eval")
-    rows = []
+    rows, vp = [], vp_settings()
     for name, config, sets, lengths, keep in [
             ("duckietown", "configs/duckietown.yaml", [], (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
-            ("duckietown-vp", "configs/duckietown.yaml", VP_SET, (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
-            ("duckietown-h089", "configs/duckietown.yaml", VP_SET, (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
+            ("duckietown-vp", "configs/duckietown.yaml", vp, (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
+            ("duckietown-h089", "configs/duckietown.yaml", vp, (1.0, 2.0, 5.0), lambda g: g[:, 1] >= 0.0),
             ("kitti01", "configs/kitti.yaml", [], (10.0, 20.0, 40.0), None)]:
         rec = read_recording(recs[name])
         cfg = load_config(REPO / config, sets)
@@ -136,6 +141,12 @@ def _figure(r: dict, name: str):
     return _num(r, *key.split("."), scale=scale)
 
 
+def _held(r: dict) -> bool:
+    """A run that was not lost: lateral MAE and longitudinal RMSE within the issue-11 targets."""
+    lat, lon = _figure(r, "lateral"), _figure(r, "longitudinal")
+    return lat is not None and lon is not None and lat < TARGETS["lateral_mae_m"] and lon < TARGETS["longitudinal_rmse_m"]
+
+
 def localisation_rows(results: list[dict]) -> list[list[str]]:
     rows = []
     for r in results:
@@ -145,19 +156,13 @@ def localisation_rows(results: list[dict]) -> list[list[str]]:
         m = r.get("metrics", {})
         fr = m.get("frames", {})
         lat, hdg, lon, mx = (_figure(r, k) for k in ("lateral", "heading", "longitudinal", "max"))
-        ok = all(v is not None for v in (lat, hdg, lon, mx)) and lat < TARGETS["lateral_mae_m"] and \
-            hdg < TARGETS["heading_mae_rad"] and lon < TARGETS["longitudinal_rmse_m"] and mx < TARGETS["max_error_m"]
+        ok = _held(r) and hdg is not None and mx is not None and hdg < TARGETS["heading_mae_rad"] and \
+            mx < TARGETS["max_error_m"]
         rows.append([r["job"], r["backend"], (f"{fr.get('used', '-')}/{fr.get('associated', '-')} "
                      f"({fr.get('excluded', '-')} excl.)"), _f(lat), _f(hdg), _f(lon),
                      _f(_num(m, "ate", "translation_m", "rmse")), _f(mx),
                      _f(_num(m, "rpe", "translation_pct"), 1), _f(r.get("fps"), 1), "yes" if ok else "no"])
     return rows
-
-
-def _held(r: dict) -> bool:
-    """A run that was not lost: lateral MAE and longitudinal RMSE within the issue-11 targets."""
-    lat, lon = _figure(r, "lateral"), _figure(r, "longitudinal")
-    return lat is not None and lon is not None and lat < TARGETS["lateral_mae_m"] and lon < TARGETS["longitudinal_rmse_m"]
 
 
 def seed_lines(results: list[dict]) -> list[str]:
@@ -269,8 +274,8 @@ def write_readme(results: list[dict], drift_rows: list[dict], figures: list[str]
           "length, principal point, k1, k2, roll) calibrated from the images (`configs/cameras/duckietown-autobot04-rigid.yaml`, "
           "`fgloc calibrate bev --intrinsics`, fgloc/rigidity.py), with `configs/duckietown.yaml` as it is (capture "
           "clock on). `duckietown-vp` = the vanishing-point-only camera (`configs/cameras/duckietown-autobot04.yaml`, "
-          "fleet intrinsics; the map-building camera), capture clock off and the last-step motion guess (`--set "
-          "monitor.stale_frames=false --set backend.odometry_fallback_window=0`). "
+          "fleet intrinsics; the map-building camera), capture clock off and the last-step motion guess (`"
+          + " ".join(f"--set {x}" for x in vp_settings()) + "`). "
           "`duckietown-h089` = that camera with its height x 0.21/0.236 (tools/with_camera.py --height-scale)."), "",
           "| " + " | ".join(heads) + " |", "|" + "---|" * len(heads)]
     md += ["| " + " | ".join(r) + " |" for r in localisation_rows([r for r in results if "group" not in r])]

@@ -77,17 +77,21 @@ def test_localisation_setup_bridges_the_second_stall(tmp_path_factory):
     setting was chosen on: after the 0.92 s stall (frames 161-163 stale, the robot drives ~0.37 m unseen) the
     PF's bridge along the routes (``pf.gap_sigma``) keeps the cloud near the guessed distance, so the straight
     after it, whose dashes do not fix the position along the road, cannot hold it off (GT y < 0 unscored)."""
-    from fgloc.formats.trajectory import read_tum
-    from fgloc.metrics import associate
-
     sets = ["--set", "odometry.seed=4", "--set", "pf.seed=5"]
     src, out = _localize(tmp_path_factory, "stall", STALL_FRAMES, CAMERA_LOC, sets)
     rec = read_recording(src)
-    a = associate(read_tum(out / "trajectory.tum"), rec.groundtruth)
+    a, err = _position_errors(out, rec)
     scored = (a.t >= rec.timestamps[AFTER_STALL_FRAME]) & (a.gt[:, 1] >= 0)
-    err = np.hypot(*(a.est[scored, :2] - a.gt[scored, :2]).T)
     assert scored.sum() >= 40
-    assert err.max() < AFTER_STALL_MAX_ERROR
+    assert err[scored].max() < AFTER_STALL_MAX_ERROR
+
+
+def _position_errors(out, rec):
+    """The run in ``out`` associated with the GT of ``rec`` (fgloc.metrics.associate), and its position error, m."""
+    from fgloc.formats.trajectory import read_tum
+    from fgloc.metrics import associate
+    a = associate(read_tum(out / "trajectory.tum"), rec.groundtruth)
+    return a, np.hypot(*(a.est[:, :2] - a.gt[:, :2]).T)
 
 
 def _localize(tmp_path_factory, name: str, frames: int, camera=CAMERA, sets=NO_CLOCK):
@@ -141,14 +145,11 @@ def test_after_the_first_corner_the_graph_follows_the_map(corner_run):
     in one 22 ms stamp step (fgloc/stamps.py; the clock is off here): the estimate comes out of
     it behind, and the first corner is where the map tells. The PF snaps there; the graph must follow it
     (``backend.gate_reset_after``) instead of gating it out while it coasts on the odometry."""
-    from fgloc.formats.trajectory import read_tum
-    from fgloc.metrics import associate
     rec = read_recording(data_path("duckietown-autobot04"))
-    a = associate(read_tum(corner_run / "trajectory.tum"), rec.groundtruth)
+    a, err = _position_errors(corner_run, rec)
     after = a.t >= rec.timestamps[AFTER_CORNER_FRAME]
-    err = np.hypot(*(a.est[after, :2] - a.gt[after, :2]).T)
     assert after.sum() >= 0.9 * (CORNER_FRAMES - AFTER_CORNER_FRAME)
-    assert err.max() < AFTER_CORNER_MAX_ERROR
+    assert err[after].max() < AFTER_CORNER_MAX_ERROR
 
 
 def test_stop_line_straight_is_not_lost():
@@ -205,10 +206,9 @@ def test_realdata_suite_and_configs_load():
     main, vp = jobs["duckietown"], jobs["duckietown-vp"]
     assert main["recording"].endswith("-rigid") and main["backends"] == vp["backends"] == [
         "odometry", "kalman", "isam2", "smooth"]
-    vp_set = VP_SETTINGS
-    assert "set" not in main and vp["set"] == vp_set and vp["recording"].endswith("-cal")
-    for group, base in (("duckietown-seeds", []), ("duckietown-noclock-seeds", vp_set),
-                        ("duckietown-vp-seeds", vp_set), ("duckietown-vp-clock-seeds", [])):
+    assert "set" not in main and vp["set"] == VP_SETTINGS and vp["recording"].endswith("-cal")
+    for group, base in (("duckietown-seeds", []), ("duckietown-noclock-seeds", VP_SETTINGS),
+                        ("duckietown-vp-seeds", VP_SETTINGS), ("duckietown-vp-clock-seeds", [])):
         runs = [j for j in suite["jobs"] if j.get("group") == group]
         assert len(runs) == 9 and all(j["backends"] == ["isam2"] for j in runs)
         assert {tuple(j["set"]) for j in runs} == {tuple(base + [f"odometry.seed={v}", f"pf.seed={p}"])
@@ -245,17 +245,15 @@ def test_localisation_camera_with_the_capture_clock_through_the_first_corner(tmp
     estimate stays near the GT through the stall's gap and the first corner (measured: max error 0.131 m at
     frame 75, the last of the blurred frames 71-75 the monitor skips; 0.055 m after the corner)."""
     from fgloc.formats.trajectory import read_tum
-    from fgloc.metrics import associate
 
     src, out = _localize(tmp_path_factory, "clock", CORNER_FRAMES, CAMERA_LOC, [])
     assert json.loads((out / "summary.json").read_text())["stale_frames"] == [43, 44, 45]
-    est, rec = read_tum(out / "trajectory.tum"), read_recording(src)
-    t, stamps = est.t, rec.timestamps[:CORNER_FRAMES]
+    rec = read_recording(src)
+    t, stamps = read_tum(out / "trajectory.tum").t, rec.timestamps[:CORNER_FRAMES]
     assert np.array_equal(np.delete(t, [43, 44, 45]), np.delete(stamps, [43, 44, 45]))
     assert np.all((stamps[43:46] - t[43:46] > 0.7) & (stamps[43:46] - t[43:46] < 0.8))
     assert np.allclose(np.diff(t[42:46]), np.median(np.diff(stamps[:42])), atol=0.01)
-    a = associate(est, rec.groundtruth)
-    err = np.hypot(*(a.est[:, :2] - a.gt[:, :2]).T)
+    a, err = _position_errors(out, rec)
     after = a.t >= stamps[AFTER_CORNER_FRAME]
     assert len(a.t) >= 0.9 * CORNER_FRAMES
     assert err.max() < CLOCK_MAX_ERROR and err[after].max() < AFTER_CORNER_MAX_ERROR

@@ -35,20 +35,20 @@ jobs:
 - name: duckietown-noclock-seeds
   recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-rigid
   config: configs/duckietown.yaml
-  set: [monitor.stale_frames=false, backend.odometry_fallback_window=0]
+  set: &vp_settings [monitor.stale_frames=false, backend.odometry_fallback_window=0]  # the vanishing-point camera's (*vp_settings)
   sweep: {odometry.seed: [0, 1, 2], pf.seed: [0, 1, 2]}
   eval: {exclude_y_below: 0.0}
   backends: [isam2]
 - name: duckietown-vp
   recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
   config: configs/duckietown.yaml
-  set: [monitor.stale_frames=false, backend.odometry_fallback_window=0]
+  set: *vp_settings
   eval: {exclude_y_below: 0.0}
   backends: [odometry, kalman, isam2, smooth]
 - name: duckietown-vp-seeds
   recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-cal
   config: configs/duckietown.yaml
-  set: [monitor.stale_frames=false, backend.odometry_fallback_window=0]
+  set: *vp_settings
   sweep: {odometry.seed: [0, 1, 2], pf.seed: [0, 1, 2]}
   eval: {exclude_y_below: 0.0}
   backends: [isam2]
@@ -61,6 +61,6 @@ jobs:
 - name: duckietown-h089
   recording: ${FGLOC_REALDATA_TMP}/duckietown-autobot04-h089
   config: configs/duckietown.yaml
-  set: [monitor.stale_frames=false, backend.odometry_fallback_window=0]
+  set: *vp_settings
   eval: {exclude_y_below: 0.0}
   backends: [isam2]
