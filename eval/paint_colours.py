@@ -3,7 +3,8 @@
 For every k-th frame the BEV pixels of saturated colour (S and V at least the lane preset's lowest
 coloured box: no white, no floor) are labelled with the map's paint class (``labels.png``) seen from a
 pose (the ground truth, or an estimate with ``--poses``), each class region eroded by ``--erode-px`` so that
-a few centimetres of pose error do not mix the classes. Printed per map class and per band of BEV rows
+a few centimetres of pose error do not mix the classes; class 0 is what lies ``--clear-px`` or more from any
+paint (the floor, grass, houses, duckies): what a wider box would take besides paint. Printed per map class and per band of BEV rows
 (far to near): the hue percentiles and the share of its pixels each colour box of the config takes,
 for the config as is and for every ``--variant`` (a ``--set`` string). Duckietown's far red stop lines
 came out at hue 5-20 (median 8), 15 % of them yellow with the duckietown preset's boxes (red 0-8, yellow 15-40).
@@ -34,9 +35,11 @@ def labels_seen(lane_map, grid: BevGrid, pose: np.ndarray) -> np.ndarray:
     return lane_map.sample(transform_points(pose, grid.vehicle_points()), lane_map.labels)
 
 
-def collect(rec, cfg, poses, every: int = 3, erode_px: int = 2, camera=None) -> dict[int, np.ndarray]:
-    """Per map class: (n, 4) int hue, saturation, value, BEV row of the saturated pixels it covers
-    (``camera``: default the recording's)."""
+def collect(rec, cfg, poses, every: int = 3, erode_px: int = 2, camera=None, clear_px: int = 8
+            ) -> dict[int, np.ndarray]:
+    """Per map class: (n, 4) int hue, saturation, value, BEV row of the saturated pixels it covers; class 0:
+    those at least ``clear_px`` from any map paint (floor, grass, houses, duckies). ``camera``: default the
+    recording's."""
     grid = BevGrid.from_config(cfg.bev)
     warper = BevWarper(camera or rec.camera, grid)
     det = LaneDetector(cfg.lanes)
@@ -47,6 +50,7 @@ def collect(rec, cfg, poses, every: int = 3, erode_px: int = 2, camera=None) -> 
     s_min, v_min = min(b[2] for b in coloured), min(b[4] for b in coloured)
     roi = det._roi(grid.shape, warper.valid) > 0
     kernel = np.ones((2 * erode_px + 1,) * 2, np.uint8)
+    clear = np.ones((2 * clear_px + 1,) * 2, np.uint8)
     out: dict[int, list[np.ndarray]] = {}
     for i in range(0, len(rec), every):
         f = rec[i]
@@ -56,8 +60,11 @@ def collect(rec, cfg, poses, every: int = 3, erode_px: int = 2, camera=None) -> 
         lab = labels_seen(lane_map, grid, poses.poses[k])
         hsv = det._hsv(warper.warp(f.image)).astype(int)
         sat = (hsv[..., 1] >= s_min) & (hsv[..., 2] >= v_min) & roi
-        for c in np.unique(lab[lab > 0]):
-            m = (cv2.erode((lab == c).astype(np.uint8), kernel) > 0) & sat
+        for c in [0] + list(np.unique(lab[lab > 0])):
+            if c == 0:
+                m = (cv2.dilate((lab > 0).astype(np.uint8), clear) == 0) & sat
+            else:
+                m = (cv2.erode((lab == c).astype(np.uint8), kernel) > 0) & sat
             rows = np.nonzero(m)[0]
             out.setdefault(int(c), []).append(np.c_[hsv[m], rows])
     return {c: np.vstack(v) for c, v in out.items()}
@@ -82,7 +89,8 @@ def main() -> None:
     ap.add_argument("--camera-file", help="camera.yaml to use instead of the recording's")
     ap.add_argument("--poses", help="TUM trajectory to label from (default: the recording's ground truth)")
     ap.add_argument("--every", type=int, default=3)
-    ap.add_argument("--erode-px", type=int, default=2)
+    ap.add_argument("--erode-px", type=int, default=2, help="erode each paint class's region by this, BEV px")
+    ap.add_argument("--clear-px", type=int, default=8, help="class 0 (no paint): at least this far from paint, BEV px")
     ap.add_argument("--variant", action="append", default=[], help="'key=value[;key=value]' over the config")
     a = ap.parse_args()
     rec = read_recording(a.recording)
@@ -90,8 +98,9 @@ def main() -> None:
     poses = read_tum(a.poses) if a.poses else rec.groundtruth
     if poses is None:
         raise SystemExit(f"{a.recording}: no ground truth; give --poses")
-    data = collect(rec, cfg, poses, a.every, a.erode_px, read_camera(a.camera_file) if a.camera_file else None)
-    names = {1: "white", 2: "yellow", 3: "red"}
+    data = collect(rec, cfg, poses, a.every, a.erode_px, read_camera(a.camera_file) if a.camera_file else None,
+                   a.clear_px)
+    names = {0: "no paint", 1: "white", 2: "yellow", 3: "red"}
     detectors = [LaneDetector(c.lanes) for c in [cfg] + [load_config(a.config, v.split(";")) for v in a.variant]]
     for k, v in enumerate(["as configured"] + a.variant):
         print(f"v{k}: {v}")
@@ -102,9 +111,10 @@ def main() -> None:
             sel = d[(d[:, 3] >= r0) & (d[:, 3] < r1)]
             hue = np.where(sel[:, 0] >= 150, sel[:, 0] - 180, sel[:, 0])  # red wraps: 175 -> -5
             pct = np.percentile(hue, [5, 25, 50, 75, 95]) if len(hue) else [np.nan] * 5
+            sv = np.median(sel[:, 1:3], axis=0) if len(sel) else [np.nan] * 2
             parts = [" ".join(f"{k} {v:.2f}" for k, v in shares(det, sel).items()) for det in detectors]
-            print(f"  BEV rows {r0:3d}-{r1:3d} n {len(sel):6d} hue p5/25/50/75/95 {' '.join(f'{p:3.0f}' for p in pct)} | "
-                  + " | ".join(parts))
+            print(f"  BEV rows {r0:3d}-{r1:3d} n {len(sel):6d} hue p5/25/50/75/95 {' '.join(f'{p:3.0f}' for p in pct)} "
+                  f"S, V median {sv[0]:3.0f} {sv[1]:3.0f} | " + " | ".join(parts))
 
 
 if __name__ == "__main__":

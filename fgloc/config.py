@@ -137,6 +137,10 @@ class PaintClass(Section):
 
     colours: list[str] = Field(..., min_length=1, description="lane-mask colours of this class, e.g. [white, red]")
     labels: list[int] = Field(..., min_length=1, description="map label values of this class, e.g. [1, 3]")
+    max_ahead_m: float | None = Field(
+        None, gt=0, description="score this class's map paint only where it lies at most this far ahead of the "
+        "vehicle (BEV x, m), e.g. a colour the camera shifts with distance (Duckietown's red tape turns orange "
+        "far ahead); null: the whole view")
 
 
 class ParticleConfig(Section):

@@ -236,16 +236,19 @@ class Localizer:
         self._last = PoseEstimate(t, pose, cov + self.map_cov, pf_est, step, events)
         return self._last
 
-    def _health(self) -> tuple[int, int, int]:
-        """Counters whose change this frame is an event: PF searches started and adopted, gated factors."""
-        return self.pf.n_challenges, self.pf.n_recoveries, getattr(self.backend, "n_gated", 0)
+    def _health(self) -> tuple[int, int, int, int]:
+        """Counters whose change this frame is an event: PF searches started and adopted, gated factors,
+        back-end solver restarts."""
+        return (self.pf.n_challenges, self.pf.n_recoveries, getattr(self.backend, "n_gated", 0),
+                getattr(self.backend, "n_restarts", 0))
 
-    def _health_events(self, t: float, before: tuple[int, int, int], pf_est: PfEstimate,
+    def _health_events(self, t: float, before: tuple[int, int, int, int], pf_est: PfEstimate,
                        no_paint: bool) -> list[str]:
         """What the measurement side says this frame about the map: no paint in view for a while, the
         paint has matched the map badly for a while (a wrong or missing stretch of map, or a wrong lane
-        mask), the PF relocalised, or the back end refused the PF's pose as inconsistent with the odometry."""
-        challenges, recoveries, gated = self._health()
+        mask), the PF relocalised, the back end refused the PF's pose as inconsistent with the odometry, or its
+        solver failed and started over."""
+        challenges, recoveries, gated, restarts = self._health()
         events = []
         if not no_paint:                                         # paint seen (or an occluded frame)
             if self._no_paint_t is not None and self._no_paint_logged:
@@ -260,6 +263,9 @@ class Localizer:
             events.append(f"lane paint matched the map badly for {self.config.pf.recovery_patience} updates "
                           f"(best score {pf_est.best_score:.2f}, usual {self.pf.score_reference:.2f}): map or lane "
                           "mask wrong here? searching along the routes")
+        if restarts > before[3]:
+            events.append("back end: the solver failed on an ill-posed window; restarted from its prediction "
+                          "(the window's factors dropped)")
         if recoveries > before[1]:
             events.append("particle filter relocalised: the search along the routes matched better")
         if gated > before[2]:

@@ -359,3 +359,20 @@ def test_nonholonomic_steps_drop_the_sideways_motion():
     assert delta[1] == pytest.approx(0.5 * np.tan(0.05))                 # the arc's chord, not the 3 cm slip
     assert np.sqrt(cov[1, 1]) == pytest.approx(0.01) and cov[0, 1] == 0 and cov[1, 2] == 0
     assert cov[0, 2] == pytest.approx(1e-6)                               # the rest of the VO covariance kept
+
+
+@pytest.mark.parametrize("solver", ["fixed_lag", "isam2_window", "isam2_full"])
+def test_a_failed_solver_update_restarts_from_the_prediction(solver):
+    """A step of 1e16 m sigma makes the window indeterminate: gtsam raises, and an iSAM2 that raised fails
+    every later update. The back end starts a new solver at its prediction and goes on (the lost Duckietown
+    run with the lane-width height, eval/realdata.py row duckietown-h089, lost its last 71 frames so)."""
+    gt = square_loop()[:30]
+    b = OnlineGraph(no_gate(online_solver=solver, window=2.0))
+    b.add_prior(0.0, gt[0], np.diag([0.01, 0.01, 0.001]))
+    for i in range(1, len(gt)):
+        cov = np.diag([1e32] * 3) if i == 15 else np.diag([1e-4, 1e-4, 1e-5])
+        b.add_odometry(i * DT, between(gt[i - 1], gt[i]), cov)
+        pose, cov = b.estimate()
+    assert b.n_restarts == 1
+    assert np.allclose(pose, gt[-1], atol=1e-6)        # the odometry kept the prediction on the path
+    assert np.all(np.sqrt(np.diag(cov)) < [20.0, 20.0, 3.2])  # from the restart's widest prior (10 m, pi), not 1e16

@@ -42,9 +42,9 @@ def observed(pose_y: float) -> dict[str, np.ndarray]:
     return {"white": np.maximum(band(0.3), band(-0.3)), "yellow": band(0.0)}
 
 
-def pf(**kw) -> ParticleFilter:
+def pf(road: LaneMap | None = None, **kw) -> ParticleFilter:
     return ParticleFilter(ParticleConfig(view_shape=(50, 60), blur_m=0.005, chamfer_truncate_m=0.2, **kw),
-                          two_lane_road(), GRID)
+                          road or two_lane_road(), GRID)
 
 
 def test_a_binary_mask_cannot_tell_the_lane_from_its_mirror_but_the_classes_can():
@@ -71,6 +71,28 @@ def test_update_with_classes_keeps_the_right_lane_only():
         w = f.weights / f.weights.sum()
         share[name] = float(w[np.abs(f.poses[:, 1] - MIRROR[1]) < 0.05].sum())
     assert share["binary"] > 0.2 and share["classes"] < 0.02, share
+
+
+def test_a_class_scored_only_near_ignores_its_far_paint():
+    """A stop line (label 3) across the right lane that the camera does not report (far red read as another
+    colour): scored over the whole view it costs every pose that sees it, so the PF prefers poses behind it;
+    with the class's ``max_ahead_m`` it costs only where it lies nearer than that."""
+    road = two_lane_road()
+    for x in (1.5, 2.5):                        # two bars, 1 m apart along the right lane
+        (c0, r0), (c1, r1) = road.world_to_pixel(np.array([[x - 0.02, -0.3], [x + 0.02, 0.0]])).round().astype(int)
+        road.image[min(r0, r1):max(r0, r1) + 1, c0:c1 + 1] = 255
+        road.labels[min(r0, r1):max(r0, r1) + 1, c0:c1 + 1] = 3
+    obs = observed(TRUE[1])                     # the lines only: no bar in view
+    masks = [obs["white"], obs["yellow"], obs["white"]]
+    far, out_of_view, near = (np.array([x, TRUE[1], 0.0]) for x in (1.0, 0.88, 2.25))  # bar 0.5, 0.62, 0.25 ahead
+    poses = np.array([far, out_of_view, near])
+    d = {}
+    for limit in (None, 0.4):
+        classes = CLASSES + [{"colours": ["white"], "labels": [3], "max_ahead_m": limit}]
+        d[limit] = pf(road, paint_classes=classes).distances(obs["white"], poses, class_masks=masks)
+    assert d[None][0] > d[None][1] + 0.02       # the far bar unseen: the pose behind it wins
+    assert abs(d[0.4][0] - d[0.4][1]) < 0.005   # scored only near: no pull back
+    assert d[0.4][2] > d[0.4][1] + 0.02         # a bar 0.25 m ahead that is not seen still costs
 
 
 def test_classes_need_chamfer_labels_and_known_colours():

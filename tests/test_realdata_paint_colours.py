@@ -1,5 +1,6 @@
 """eval/paint_colours.py: colour-box shares on known hue values, and on the Duckietown run (map paint
-classes seen from the watchtower GT) the red stop lines' hue rising with distance (skipped without the data)."""
+classes seen from the watchtower GT) the red stop lines' hue rising with distance, where the floor beside the
+paint has more of that orange than the tape (skipped without the data)."""
 from __future__ import annotations
 
 import importlib.util
@@ -44,3 +45,6 @@ def test_duckietown_red_paint_turns_orange_with_distance():
     assert np.median(far) >= np.median(near) + 5    # measured 13 against 0 (GT poses, every 10th frame)
     det = LaneDetector(cfg.lanes)
     assert _pc().shares(det, yellow)["yellow"] > 0.9  # the centre tape stays in its box (measured 0.95)
+    # why a wider red box does not serve: far ahead, the orange the red tape turns (hue 9-16) is mostly not paint
+    orange = lambda d: int(np.sum((d[:, 3] < n_rows // 4) & (d[:, 0] >= 9) & (d[:, 0] <= 16) & (d[:, 1] >= 100)))  # noqa: E731
+    assert orange(data[0]) > 3 * orange(red), (orange(data[0]), orange(red))  # measured 11810 against 439

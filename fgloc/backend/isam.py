@@ -21,6 +21,7 @@ keeps only its newest :data:`HISTORY` entries, so an hour at 30 fps holds what a
 """
 from __future__ import annotations
 
+import logging
 from collections import deque
 
 import gtsam
@@ -28,8 +29,11 @@ import numpy as np
 from gtsam.symbol_shorthand import X
 
 from ..config import BackendConfig
-from .graph import GraphBackend, local_to_map_cov, to_array
+from ..geometry import compose, inverse
+from .graph import GraphBackend, local_to_map_cov, pose2, to_array
 
+log = logging.getLogger(__name__)
+RESTART_MAX_SIGMA = np.array([10.0, 10.0, np.pi])  # widest prior (m, m, rad) a restarted solver starts from
 HISTORY = 10_000  # frames / keys / updates of bookkeeping an online back end keeps (a window is far shorter)
 
 
@@ -84,14 +88,14 @@ class FixedLagSolver:
 class WindowedIsam2Solver:
     """Plain ISAM2, re-based onto the newest ``window`` when it spans twice that (``window=inf``: never)."""
 
-    def __init__(self, cfg: BackendConfig, window: float):
+    def __init__(self, cfg: BackendConfig, window: float, anchor: int = 0):
         self.params = isam2_params(cfg)
         self.window = window
         self.isam = gtsam.ISAM2(self.params)
         self.stamps: dict[int, float] = {}
         self.owned: dict[int, list] = {}      # factors by the newest key they touch
         self.filtered: dict[int, tuple[gtsam.Pose2, np.ndarray]] = {}  # key -> (pose, tangent cov) as newest
-        self.anchor = 0
+        self.anchor = anchor                  # oldest key held (a restarted solver starts at a later one)
         self.rebases = 0
 
     def update(self, graph, values, stamps: dict[int, float], latest: int) -> tuple[gtsam.Pose2, np.ndarray]:
@@ -150,13 +154,16 @@ class OnlineGraph(GraphBackend):
         super().__init__(cfg)
         self.frames, self.key_times = Tail(history), Tail(history)
         self.latency_ms, self.cpu_ms = deque(maxlen=history), deque(maxlen=history)
-        kind = self.cfg.online_solver
         if self.cfg.window_unit == "keys" and self.cfg.window < 2:
             raise ValueError(f"backend.window={self.cfg.window} keys: needs at least 2 so odometry has both ends")
+        self.solver = self._new_solver(0)
+        self.n_restarts = 0  # solver failures survived by starting over (restart)
+
+    def _new_solver(self, first_key: int):
+        kind = self.cfg.online_solver
         if kind == "fixed_lag":
-            self.solver = FixedLagSolver(self.cfg)
-        else:
-            self.solver = WindowedIsam2Solver(self.cfg, self.cfg.window if kind == "isam2_window" else np.inf)
+            return FixedLagSolver(self.cfg)
+        return WindowedIsam2Solver(self.cfg, self.cfg.window if kind == "isam2_window" else np.inf, first_key)
 
     @property
     def n_states(self) -> int:
@@ -168,6 +175,27 @@ class OnlineGraph(GraphBackend):
 
     def _solve(self, graph, values, new_keys):
         latest = self.n_keys - 1
-        pose, cov_local = self.solver.update(graph, values, {k: self._stamp(k) for k in new_keys}, latest)
+        try:
+            pose, cov_local = self.solver.update(graph, values, {k: self._stamp(k) for k in new_keys}, latest)
+        except RuntimeError as err:  # gtsam's IndeterminateLinearSystemException: a lost run's ill-posed window
+            pose, cov_local = self._restart(latest, err)
         yaw = pose.theta()
         return to_array(pose), local_to_map_cov(cov_local, yaw)
+
+    def _restart(self, latest: int, err: Exception) -> tuple[gtsam.Pose2, np.ndarray]:
+        """A failed solver update leaves iSAM2 unusable (every later update fails the same way): start a new
+        solver holding only the latest key, with a prior at the back end's prediction for it (the window's
+        factors are dropped; the prediction already holds them up to the last good solve)."""
+        self.n_restarts += 1
+        log.warning("back end: the solver failed at key %d (%s); restarted from the prediction",
+                    latest, str(err).strip().splitlines()[0])
+        key_pose = compose(self._pred, inverse(self._offset))  # the prediction is the frame's: back to its key
+        graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
+        # variances between the measurement floor and RESTART_MAX_SIGMA, correlations dropped: the prediction's
+        # own covariance may be what made the window ill-posed
+        var = np.clip(np.nan_to_num(np.diag(self._pred_cov), nan=np.inf), self.factors.measurement_floor ** 2,
+                      np.square(RESTART_MAX_SIGMA))
+        graph.add(self.factors.prior(latest, key_pose, np.diag(var)))
+        values.insert(X(latest), pose2(key_pose))
+        self.solver = self._new_solver(latest)
+        return self.solver.update(graph, values, {latest: self._stamp(latest)}, latest)

@@ -214,15 +214,26 @@ class ParticleFilter:
     def _class_distances(self, class_masks: list[np.ndarray], poses: np.ndarray, valid) -> np.ndarray:
         if len(class_masks) != len(self.class_maps):
             raise ValueError(f"{len(class_masks)} class masks for {len(self.class_maps)} paint classes")
+        valid = self._valid if valid is None else valid
+        views = [self._views_for(self._class_valid(valid, k), k) for k in range(len(class_masks))]
+        dts = [self.similarity.prepare(v.observe(m)) for v, m in zip(views, class_masks)]  # an empty class: its paint costs 1
         cost, paint = np.zeros(len(poses)), np.zeros(len(poses))
-        for k, m in enumerate(class_masks):
-            views = self._views_for(self._valid if valid is None else valid, k)
-            dt = self.similarity.prepare(views.observe(m))  # an empty class: every view paint of it costs 1
-            for i in range(0, len(poses), _CHUNK):
-                c, p = self.similarity.cost(dt, views.render(poses[i:i + _CHUNK]))
+        for i in range(0, len(poses), _CHUNK):
+            grids = views[0].sample_maps(poses[i:i + _CHUNK])  # one for all: the class maps share the map's geometry
+            for v, dt in zip(views, dts):
+                c, p = self.similarity.cost(dt, v.render(poses[i:i + _CHUNK], grids))
                 cost[i:i + _CHUNK] += c
                 paint[i:i + _CHUNK] += p
         return self.similarity.pooled(cost, paint)
+
+    def _class_valid(self, valid: np.ndarray | None, k: int) -> np.ndarray | None:
+        """The seen mask for paint class ``k``: cut to the rows at most its ``max_ahead_m`` ahead."""
+        limit = self.cfg.paint_classes[k].max_ahead_m
+        if limit is None:
+            return valid
+        rows_x = self.grid.pixel_to_vehicle(np.stack([np.zeros(self.grid.height), np.arange(self.grid.height)], 1))[:, 0]
+        near = np.broadcast_to((rows_x <= limit)[:, None], self.grid.shape)
+        return near if valid is None else near & np.asarray(valid, bool)
 
     def paint_fraction(self, mask: np.ndarray, valid: np.ndarray | None) -> float:
         """Share of seen BEV pixels that are paint, after a 3x3 opening so that speckle noise (a mask of

@@ -85,11 +85,15 @@ class MapViews:
         w = self.shape[1]
         return grids[:len(poses)].reshape(-1, w), grids[len(poses):].reshape(-1, w)
 
-    def render(self, poses: np.ndarray) -> np.ndarray:
-        """(N, h, w) float32 views in [0, 1] for poses (N, 3); off-map and unseen pixels are 0."""
+    def render(self, poses: np.ndarray, grids: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        """(N, h, w) float32 views in [0, 1] for poses (N, 3); off-map and unseen pixels are 0. ``grids``:
+        :meth:`sample_maps` of these poses, when already computed by views of a map with the same geometry
+        (paint classes of one map)."""
         poses = np.asarray(poses, np.float64).reshape(-1, 3)
         h, w = self.shape
-        mx, my = self.sample_maps(poses)
+        mx, my = self.sample_maps(poses) if grids is None else grids
+        if mx.shape != (len(poses) * h, w):
+            raise ValueError(f"sampling grids of shape {mx.shape} for {len(poses)} views of {h} x {w}")
         per = max(1, _MAX_ROWS // h)
         out = np.empty((len(poses) * h, w), np.uint8)
         for r0 in range(0, len(poses) * h, per * h):  # one remap for up to `per` poses (all of a 200 cloud)
