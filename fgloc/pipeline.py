@@ -179,7 +179,8 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
             smoothed.cov = smoothed.cov + loc.map_cov  # as the online estimates: the map's own error
         write_tum(smoothed, out / "trajectory.tum",
                   header=f"fgloc smooth {rec.name} (batch Levenberg-Marquardt over {loc.batch.n_keys} keys)")
-        summary.update(backend="smooth", smooth_seconds=time.perf_counter() - t0)
+        summary.update(backend="smooth", smooth_seconds=time.perf_counter() - t0,
+                       smooth_regularised=loc.batch.regularised)  # True: the graph was indeterminate (batch.py)
     if rec.groundtruth is not None and stats["frames"] > 1:
         if smooth:  # scored first, so that the metrics.* files left describe the smoothed trajectory
             summary["online_metrics"] = evaluate_into(out, rec, lane_map, eval_kw, name="online")

@@ -361,18 +361,40 @@ def test_nonholonomic_steps_drop_the_sideways_motion():
     assert cov[0, 2] == pytest.approx(1e-6)                               # the rest of the VO covariance kept
 
 
-@pytest.mark.parametrize("solver", ["fixed_lag", "isam2_window", "isam2_full"])
-def test_a_failed_solver_update_restarts_from_the_prediction(solver):
-    """A step of 1e16 m sigma makes the window indeterminate: gtsam raises, and an iSAM2 that raised fails
-    every later update. The back end starts a new solver at its prediction and goes on (the lost Duckietown
-    run with the lane-width height, eval/realdata.py row duckietown-h089, lost its last 71 frames so)."""
-    gt = square_loop()[:30]
-    b = OnlineGraph(no_gate(online_solver=solver, window=2.0))
+def _feed_a_chain_cut_by_a_blind_step(b, gt, estimate_every=True):
+    """A step of 1e16 m sigma at frame 15 (no information: the chain is cut there, the graph indeterminate)."""
     b.add_prior(0.0, gt[0], np.diag([0.01, 0.01, 0.001]))
     for i in range(1, len(gt)):
         cov = np.diag([1e32] * 3) if i == 15 else np.diag([1e-4, 1e-4, 1e-5])
         b.add_odometry(i * DT, between(gt[i - 1], gt[i]), cov)
-        pose, cov = b.estimate()
+        if estimate_every:
+            pose, cov = b.estimate()
+    return (pose, cov) if estimate_every else None
+
+
+@pytest.mark.parametrize("solver", ["fixed_lag", "isam2_window", "isam2_full"])
+def test_a_failed_solver_update_restarts_from_the_prediction(solver):
+    """gtsam raises on the cut chain, and an iSAM2 that raised fails every later update. The back end starts
+    a new solver at its prediction and goes on (the lost Duckietown run with the lane-width height,
+    eval/realdata.py row duckietown-h089, lost its last 71 frames so in one table run)."""
+    gt = square_loop()[:30]
+    b = OnlineGraph(no_gate(online_solver=solver, window=2.0))
+    pose, cov = _feed_a_chain_cut_by_a_blind_step(b, gt)
     assert b.n_restarts == 1
     assert np.allclose(pose, gt[-1], atol=1e-6)        # the odometry kept the prediction on the path
     assert np.all(np.sqrt(np.diag(cov)) < [20.0, 20.0, 3.2])  # from the restart's widest prior (10 m, pi), not 1e16
+
+
+def test_the_smoother_solves_an_indeterminate_graph_with_loose_priors():
+    gt = square_loop()[:30]
+    b = BatchGraph(no_gate())
+    _feed_a_chain_cut_by_a_blind_step(b, gt, estimate_every=False)
+    tr = b.smooth()
+    assert b.regularised
+    assert np.abs(tr.poses - gt).max() < 1e-6                # exact odometry: the chain's shape, at its initial place
+    sig = np.sqrt(tr.cov[:, [0, 1, 2], [0, 1, 2]])
+    assert np.all(sig[:15] < 0.3) and np.all(sig[-1] > [1.0, 1.0, 0.3])  # after the cut only the loose prior holds
+    good = BatchGraph(no_gate())
+    _feed_a_chain_cut_by_a_blind_step(good, gt[:15], estimate_every=False)  # the chain before the cut
+    good.smooth()
+    assert not good.regularised

@@ -6,9 +6,13 @@ Fed with exactly the calls the online back end gets (``add_prior`` / ``add_odome
 bookkeeping keeps anyway (dead reckoning alone would start LM metres away, where the robust kernel
 would switch the pose factors off). That prediction also drives the gate, so a measurement near the gate
 edge can be accepted here and rejected online (where the solver's estimate is the prediction) or the
-other way round; every other factor is identical.
+other way round; every other factor is identical. A graph the factors leave indeterminate (a lost run: a
+step with no information cuts the chain) is solved again with a loose prior (``LOOSE_SIGMA``) on every key at
+its initial value, so the parts the factors do not fix stay where the online run put them.
 """
 from __future__ import annotations
+
+import logging
 
 import gtsam
 import numpy as np
@@ -17,7 +21,9 @@ from tqdm import tqdm
 
 from ..formats.trajectory import Trajectory
 from ..geometry import compose_with_cov
-from .graph import GraphBackend, local_to_map_cov, to_array
+from .graph import LOOSE_SIGMA, GraphBackend, local_to_map_cov, to_array
+
+log = logging.getLogger(__name__)
 
 
 class BatchGraph(GraphBackend):
@@ -29,6 +35,7 @@ class BatchGraph(GraphBackend):
         self.initial = gtsam.Values()
         self.result: gtsam.Values | None = None
         self.marginals: gtsam.Marginals | None = None
+        self.regularised = False  # the last optimize needed the loose priors (indeterminate graph)
 
     def _queue(self, factor) -> None:
         self.graph.add(factor)
@@ -49,11 +56,25 @@ class BatchGraph(GraphBackend):
     def optimize(self) -> gtsam.Values:
         """Levenberg-Marquardt over the whole graph (cached until a factor is added)."""
         if self.result is None:
-            params = gtsam.LevenbergMarquardtParams()
-            params.setMaxIterations(self.cfg.batch_max_iterations)
-            self.result = gtsam.LevenbergMarquardtOptimizer(self.graph, self.initial, params).optimize()
-            self.marginals = gtsam.Marginals(self.graph, self.result)
+            try:
+                self.result, self.marginals = self._optimize(self.graph)
+                self.regularised = False
+            except RuntimeError as err:  # gtsam's IndeterminateLinearSystemException
+                log.warning("smoother: the graph is indeterminate (%s); solved again with a loose prior on "
+                            "every key", str(err).strip().splitlines()[0])
+                graph = self.graph.clone()
+                loose = gtsam.noiseModel.Diagonal.Sigmas(LOOSE_SIGMA)
+                for k in range(self.n_keys):
+                    graph.add(gtsam.PriorFactorPose2(X(k), self.initial.atPose2(X(k)), loose))
+                self.result, self.marginals = self._optimize(graph)
+                self.regularised = True
         return self.result
+
+    def _optimize(self, graph) -> tuple[gtsam.Values, gtsam.Marginals]:
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(self.cfg.batch_max_iterations)
+        result = gtsam.LevenbergMarquardtOptimizer(graph, self.initial, params).optimize()
+        return result, gtsam.Marginals(graph, result)
 
     def key_estimates(self, progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
         """Optimised pose (K, 3) and map-frame marginal covariance (K, 3, 3) of every key."""

@@ -51,6 +51,8 @@ from ..config import BackendConfig
 from ..geometry import compose_with_cov, rotate_cov, wrap_angle
 from .odometry_only import floor_cov, kalman_fuse, mahalanobis2, pose_residual
 
+LOOSE_SIGMA = np.array([10.0, 10.0, np.pi])  # the widest prior (m, m, rad): where a failed solve starts over from
+
 
 def pose2(p) -> gtsam.Pose2:
     return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))

@@ -30,10 +30,9 @@ from gtsam.symbol_shorthand import X
 
 from ..config import BackendConfig
 from ..geometry import compose, inverse
-from .graph import GraphBackend, local_to_map_cov, pose2, to_array
+from .graph import LOOSE_SIGMA, GraphBackend, local_to_map_cov, pose2, to_array
 
 log = logging.getLogger(__name__)
-RESTART_MAX_SIGMA = np.array([10.0, 10.0, np.pi])  # widest prior (m, m, rad) a restarted solver starts from
 HISTORY = 10_000  # frames / keys / updates of bookkeeping an online back end keeps (a window is far shorter)
 
 
@@ -191,10 +190,10 @@ class OnlineGraph(GraphBackend):
                     latest, str(err).strip().splitlines()[0])
         key_pose = compose(self._pred, inverse(self._offset))  # the prediction is the frame's: back to its key
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
-        # variances between the measurement floor and RESTART_MAX_SIGMA, correlations dropped: the prediction's
+        # variances between the measurement floor and LOOSE_SIGMA, correlations dropped: the prediction's
         # own covariance may be what made the window ill-posed
         var = np.clip(np.nan_to_num(np.diag(self._pred_cov), nan=np.inf), self.factors.measurement_floor ** 2,
-                      np.square(RESTART_MAX_SIGMA))
+                      np.square(LOOSE_SIGMA))
         graph.add(self.factors.prior(latest, key_pose, np.diag(var)))
         values.insert(X(latest), pose2(key_pose))
         self.solver = self._new_solver(latest)
