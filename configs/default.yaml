@@ -83,7 +83,7 @@ pf:
   temperature: 0.02  # likelihood exp(-d / temperature), d in [0, 1]
   blur_m: 0.05  # Gaussian blur of map and mask before comparing, m
   chamfer_truncate_m: 0.5  # chamfer: distance at which a miss stops costing more, m
-  paint_classes: null  # chamfer by paint class: each class's map paint (map labels) is matched only to the observed paint of its lane colours, e.g. white and yellow apart, which tells a lane from its mirror image (the oncoming lane); needs a map with paint labels (map.yaml 'labels' or labels.png); null: one class
+  paint_classes: null  # chamfer by paint class: each class's map paint (map labels) is matched only to the observed paint of its lane colours, e.g. white and yellow apart, which tells a lane from its mirror image (the oncoming lane); each class {colours, labels, optionally max_ahead_m}; needs a map with paint labels (map.yaml 'labels' or labels.png); null: one class
   min_paint_fraction: 0.005  # skip the update when less than this fraction of seen BEV pixels is paint
   motion_noise_scale: 1.5  # predict noise = this x the VO step's std
   motion_noise_min: [0.03, 0.015, 0.005]  # per-step noise floor (forward m, left m, yaw rad)

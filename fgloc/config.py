@@ -170,7 +170,8 @@ class ParticleConfig(Section):
     paint_classes: list[PaintClass] | None = Field(
         None, description="chamfer by paint class: each class's map paint (map labels) is matched only to the "
         "observed paint of its lane colours, e.g. white and yellow apart, which tells a lane from its mirror image "
-        "(the oncoming lane); needs a map with paint labels (map.yaml 'labels' or labels.png); null: one class")
+        "(the oncoming lane); each class {colours, labels, optionally max_ahead_m}; needs a map with paint labels "
+        "(map.yaml 'labels' or labels.png); null: one class")
     min_paint_fraction: float = Field(
         0.005, ge=0, description="skip the update when less than this fraction of seen BEV pixels is paint")
     motion_noise_scale: float = Field(1.5, ge=0, description="predict noise = this x the VO step's std")
