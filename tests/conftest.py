@@ -2,6 +2,7 @@
 tests that need it skip, saying why, where it is absent."""
 from __future__ import annotations
 
+import importlib.util
 import os
 from pathlib import Path
 
@@ -17,6 +18,14 @@ def data_path(sub: str) -> Path:
     if not p.exists():
         pytest.skip(f"real data {p} is absent (set FGLOC_DATA to the shared data folder)")
     return p
+
+
+def load_script(path: Path):
+    """The module of a script that is not in a package (eval/, tools/, the shared checker), loaded from its path."""
+    spec = importlib.util.spec_from_file_location(Path(path).stem, path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 @pytest.fixture

@@ -1,11 +1,9 @@
 """SE(2) helpers and the SPEC camera model."""
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import REPO, load_script
 
 from fgloc import geometry as g
 from fgloc.bev import BevGrid, BevWarper
@@ -99,9 +97,7 @@ def test_agrees_with_independent_checker():
     path = REPO.parent / "shared" / "tools" / "check_recording.py"
     if not path.is_file():
         pytest.skip(f"{path} is absent")
-    spec = importlib.util.spec_from_file_location("check_recording", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script(path)
     cam = _camera()
     c = {"K": K.ravel().tolist(), "extrinsics": vars(cam.extrinsics)}
     Hc = mod.cam_model(c)

@@ -9,13 +9,12 @@ a few cm ahead of the watchtower GT). Further down: the first corner after the s
 of frames 300-420 and the closed dashes, the three places the full run went wrong (issue 11)."""
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 
 import numpy as np
 import pytest
-from conftest import REPO, data_path
+from conftest import REPO, data_path, load_script
 from typer.testing import CliRunner
 
 from fgloc.cli import app
@@ -45,10 +44,7 @@ DASH_FRAMES = (330, 345, 360, 470, 480)  # dashed centre tape in view
 
 
 def _with_camera():
-    spec = importlib.util.spec_from_file_location("with_camera", REPO / "tools" / "with_camera.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod.with_camera
+    return load_script(REPO / "tools" / "with_camera.py").with_camera
 
 
 def test_with_camera_copy_uses_the_given_camera(tmp_path):
@@ -227,9 +223,7 @@ def test_kitti_clip_odometry_drift(tmp_path):
     segments, 3.4 deg/100 m, 0 failed steps (eval/realdata.py; 3.54 % with the BEV out to 30 m)."""
     from fgloc.config import load_config
     from fgloc.odometry import dead_reckon, drift
-    spec = importlib.util.spec_from_file_location("convert_kitti", REPO / "tools" / "convert_kitti.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script(REPO / "tools" / "convert_kitti.py")
     rec = read_recording(mod.convert(data_path("kitti-odometry-01-clip"), tmp_path / "kitti01"))
     traj, summary = dead_reckon(rec, load_config(REPO / "configs" / "kitti.yaml"), progress=False)
     d = drift(traj, rec.groundtruth, lengths=(10.0, 20.0, 40.0))

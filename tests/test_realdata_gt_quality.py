@@ -2,11 +2,9 @@
 trajectories with a known answer and on the Duckietown watchtower GT (skipped without the data)."""
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
-from conftest import REPO, data_path
+from conftest import REPO, data_path, load_script
 
 from fgloc.formats.camera import read_camera
 from fgloc.formats.recording import read_recording
@@ -14,10 +12,7 @@ from fgloc.formats.trajectory import Trajectory
 
 
 def _gq():
-    spec = importlib.util.spec_from_file_location("gt_quality", REPO / "eval" / "gt_quality.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(REPO / "eval" / "gt_quality.py")
 
 
 def _wiggle(t: np.ndarray, shift: float = 0.0) -> Trajectory:

@@ -1,12 +1,11 @@
 """tools/convert_kitti.py on the KITTI 01 clip: a SPEC recording with ground truth on the road plane."""
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO, data_path
+from conftest import REPO, data_path, load_script
 
 from fgloc.formats.recording import read_recording
 
@@ -14,10 +13,7 @@ pytestmark = pytest.mark.realdata
 
 
 def _tool():
-    spec = importlib.util.spec_from_file_location("convert_kitti", REPO / "tools" / "convert_kitti.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(REPO / "tools" / "convert_kitti.py")
 
 
 @pytest.fixture(scope="module")

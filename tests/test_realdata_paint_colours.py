@@ -3,11 +3,9 @@ classes seen from the watchtower GT) the red stop lines' hue rising with distanc
 paint has more of that orange than the tape (skipped without the data)."""
 from __future__ import annotations
 
-import importlib.util
-
 import numpy as np
 import pytest
-from conftest import REPO, data_path
+from conftest import REPO, data_path, load_script
 
 from fgloc.config import LaneConfig, load_config
 from fgloc.formats.camera import read_camera
@@ -16,10 +14,7 @@ from fgloc.lanes import LaneDetector
 
 
 def _pc():
-    spec = importlib.util.spec_from_file_location("paint_colours", REPO / "eval" / "paint_colours.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script(REPO / "eval" / "paint_colours.py")
 
 
 def test_shares_count_each_colour_box_by_hue_and_saturation():
