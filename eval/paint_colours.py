@@ -4,8 +4,9 @@ For every k-th frame the BEV pixels of saturated colour (S and V at least the la
 coloured box: no white, no floor) are labelled with the map's paint class (``labels.png``) seen from a
 pose (the ground truth, or an estimate with ``--poses``), each class region eroded by ``--erode-px`` so that
 a few centimetres of pose error do not mix the classes; class 0 is what lies ``--clear-px`` or more from any
-paint (the floor, grass, houses, duckies): what a wider box would take besides paint. Printed per map class and per band of BEV rows
-(far to near): the hue percentiles and the share of its pixels each colour box of the config takes,
+paint (the floor, grass, houses, duckies): what a wider box would take besides paint. Printed per map class
+and per band of BEV rows (far to near): the hue percentiles, the S and V medians and the share of its pixels
+each colour box of the config takes,
 for the config as is and for every ``--variant`` (a ``--set`` string). Duckietown's far red stop lines
 came out at hue 5-20 (median 8), 15 % of them yellow with the duckietown preset's boxes (red 0-8, yellow 15-40).
 
@@ -60,13 +61,11 @@ def collect(rec, cfg, poses, every: int = 3, erode_px: int = 2, camera=None, cle
         lab = labels_seen(lane_map, grid, poses.poses[k])
         hsv = det._hsv(warper.warp(f.image)).astype(int)
         sat = (hsv[..., 1] >= s_min) & (hsv[..., 2] >= v_min) & roi
-        for c in [0] + list(np.unique(lab[lab > 0])):
-            if c == 0:
-                m = (cv2.dilate((lab > 0).astype(np.uint8), clear) == 0) & sat
-            else:
-                m = (cv2.erode((lab == c).astype(np.uint8), kernel) > 0) & sat
-            rows = np.nonzero(m)[0]
-            out.setdefault(int(c), []).append(np.c_[hsv[m], rows])
+        regions = {0: cv2.dilate((lab > 0).astype(np.uint8), clear) == 0}  # clear of any paint
+        regions.update({int(c): cv2.erode((lab == c).astype(np.uint8), kernel) > 0 for c in np.unique(lab[lab > 0])})
+        for c, region in regions.items():
+            m = region & sat
+            out.setdefault(c, []).append(np.c_[hsv[m], np.nonzero(m)[0]])
     return {c: np.vstack(v) for c, v in out.items()}
 
 

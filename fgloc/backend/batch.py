@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from ..formats.trajectory import Trajectory
 from ..geometry import compose_with_cov
-from .graph import LOOSE_SIGMA, GraphBackend, local_to_map_cov, to_array
+from .graph import LOOSE_SIGMA, GraphBackend, local_to_map_cov, solver_error, to_array
 
 log = logging.getLogger(__name__)
 
@@ -61,11 +61,10 @@ class BatchGraph(GraphBackend):
                 self.regularised = False
             except RuntimeError as err:  # gtsam's IndeterminateLinearSystemException
                 log.warning("smoother: the graph is indeterminate (%s); solved again with a loose prior on "
-                            "every key", str(err).strip().splitlines()[0])
-                graph = self.graph.clone()
-                loose = gtsam.noiseModel.Diagonal.Sigmas(LOOSE_SIGMA)
+                            "every key", solver_error(err))
+                graph, loose = self.graph.clone(), np.diag(np.square(LOOSE_SIGMA))
                 for k in range(self.n_keys):
-                    graph.add(gtsam.PriorFactorPose2(X(k), self.initial.atPose2(X(k)), loose))
+                    graph.add(self.factors.prior(k, to_array(self.initial.atPose2(X(k))), loose))
                 self.result, self.marginals = self._optimize(graph)
                 self.regularised = True
         return self.result

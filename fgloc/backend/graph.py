@@ -54,6 +54,11 @@ from .odometry_only import floor_cov, kalman_fuse, mahalanobis2, pose_residual
 LOOSE_SIGMA = np.array([10.0, 10.0, np.pi])  # the widest prior (m, m, rad): where a failed solve starts over from
 
 
+def solver_error(err: Exception) -> str:
+    """The first line of a gtsam exception's message (the rest is its advice text)."""
+    return str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+
+
 def pose2(p) -> gtsam.Pose2:
     return gtsam.Pose2(float(p[0]), float(p[1]), float(p[2]))
 

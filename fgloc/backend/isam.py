@@ -30,7 +30,7 @@ from gtsam.symbol_shorthand import X
 
 from ..config import BackendConfig
 from ..geometry import compose, inverse
-from .graph import LOOSE_SIGMA, GraphBackend, local_to_map_cov, pose2, to_array
+from .graph import LOOSE_SIGMA, GraphBackend, local_to_map_cov, pose2, solver_error, to_array
 
 log = logging.getLogger(__name__)
 HISTORY = 10_000  # frames / keys / updates of bookkeeping an online back end keeps (a window is far shorter)
@@ -187,7 +187,7 @@ class OnlineGraph(GraphBackend):
         factors are dropped; the prediction already holds them up to the last good solve)."""
         self.n_restarts += 1
         log.warning("back end: the solver failed at key %d (%s); restarted from the prediction",
-                    latest, str(err).strip().splitlines()[0])
+                    latest, solver_error(err))
         key_pose = compose(self._pred, inverse(self._offset))  # the prediction is the frame's: back to its key
         graph, values = gtsam.NonlinearFactorGraph(), gtsam.Values()
         # variances between the measurement floor and LOOSE_SIGMA, correlations dropped: the prediction's

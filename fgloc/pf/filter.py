@@ -99,6 +99,8 @@ class ParticleFilter:
         self._views: dict[tuple[int, bytes | None], MapViews] = {}
         # paint classes (pf.paint_classes): one map per class, each class's paint matched to its own colours
         self.class_maps = [lane_map.paint_of(c.labels) for c in cfg.paint_classes or []]
+        x_rows = grid.vehicle_points()[:, :1, 0]  # (H, 1) vehicle x of each BEV row
+        self._class_near = [None if c.max_ahead_m is None else x_rows <= c.max_ahead_m for c in cfg.paint_classes or []]
         if self.class_maps and cfg.similarity != "chamfer":
             raise ValueError("pf.paint_classes needs pf.similarity chamfer")
         self._valid = valid  # the camera-seen mask the views use when a call gives none
@@ -228,12 +230,10 @@ class ParticleFilter:
 
     def _class_valid(self, valid: np.ndarray | None, k: int) -> np.ndarray | None:
         """The seen mask for paint class ``k``: cut to the rows at most its ``max_ahead_m`` ahead."""
-        limit = self.cfg.paint_classes[k].max_ahead_m
-        if limit is None:
+        near = self._class_near[k]
+        if near is None:
             return valid
-        rows_x = self.grid.pixel_to_vehicle(np.stack([np.zeros(self.grid.height), np.arange(self.grid.height)], 1))[:, 0]
-        near = np.broadcast_to((rows_x <= limit)[:, None], self.grid.shape)
-        return near if valid is None else near & np.asarray(valid, bool)
+        return np.broadcast_to(near, self.grid.shape) if valid is None else near & np.asarray(valid, bool)
 
     def paint_fraction(self, mask: np.ndarray, valid: np.ndarray | None) -> float:
         """Share of seen BEV pixels that are paint, after a 3x3 opening so that speckle noise (a mask of
