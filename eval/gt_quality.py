@@ -12,6 +12,9 @@
   same samples as :func:`heading_vs_motion_mae`: whether a heading error is the GT's or the estimate's.
 * :func:`heading_by_window`: an estimate's heading error against the GT in time windows, with each window's
   share of the error sum (where the heading MAE comes from).
+* :func:`progress_by_window`: how far the GT, the visual odometry and an estimate each get along the road
+  per time window (chords), with the running lead of the GT and of the estimate over the odometry: where
+  the GT's along-track position jitters against the VO's steady steps, and where an estimate stalls.
 * :func:`image_check`: the camera's own word on each GT pose: the lane mask of the frame against the map
   rendered at the GT pose (the particle filter's distance), with the heading swept at the GT's position.
   Where the best heading is far from the GT's, the image says the GT heading is wrong there
@@ -20,7 +23,7 @@
   beside the GT's (:func:`worst_heading_frames` picks the frames of the largest heading errors).
 
     python eval/gt_quality.py ESTIMATE.tum RECORDING [--chord 5] [--offset 0.0] [--image CONFIG]
-        [--windows 0,2.4,3.6,...] [--figure PNG (with --image)]
+        [--windows 0,2.4,3.6,...] [--odometry ODOMETRY.tum (with --windows)] [--figure PNG (with --image)]
 
 The checks only use the GT, the images, the map and the VO, never a localisation result, so scoring with
 them cannot favour a back end (the image check does depend on the camera model and the map).
@@ -285,6 +288,28 @@ def heading_by_window(est, gt, edges, offset: float = 0.0, exclude_y_below: floa
     return out
 
 
+def _xy_at(traj, t: np.ndarray) -> np.ndarray:
+    return np.column_stack([np.interp(t, traj.t, traj.poses[:, 0]), np.interp(t, traj.t, traj.poses[:, 1])])
+
+
+def progress_by_window(est, gt, odometry, edges, offset: float = 0.0) -> list[dict]:
+    """Per window ``[edges[k], edges[k+1])`` (s from the estimate's first stamp): the chord (m, straight
+    distance from the window's start to its end) of the GT (read at camera time + ``offset``), of the
+    ``odometry`` trajectory (VO dead reckoning, camera clock) and of ``est``, and the running sums of
+    GT - odometry and estimate - odometry from the first edge: a lead (m) along the road over the
+    odometry's steps, which hold their scale over seconds (a GT whose lead swings by 0.1 m while the
+    odometry drives steadily has along-track noise of that size; an estimate whose lead drops stalled)."""
+    t = est.t[0] + np.asarray(edges, float)
+    chords = {name: np.linalg.norm(np.diff(_xy_at(traj, t + dt), axis=0), axis=1)
+              for name, traj, dt in (("gt", gt, offset), ("odometry", odometry, 0.0), ("estimate", est, 0.0))}
+    gt_lead = np.cumsum(chords["gt"] - chords["odometry"])
+    est_lead = np.cumsum(chords["estimate"] - chords["odometry"])
+    return [{"from_s": float(a), "to_s": float(b), "gt_m": float(chords["gt"][k]),
+             "odometry_m": float(chords["odometry"][k]), "estimate_m": float(chords["estimate"][k]),
+             "gt_lead_m": float(gt_lead[k]), "estimate_lead_m": float(est_lead[k])}
+            for k, (a, b) in enumerate(zip(edges[:-1], edges[1:]))]
+
+
 if __name__ == "__main__":
     import argparse
 
@@ -303,6 +328,8 @@ if __name__ == "__main__":
                     "(1 s apart), lane mask against the map at the GT pose and at the estimate")
     ap.add_argument("--windows", help="comma-separated window edges, s from the estimate's start: the heading "
                     "error per window and its share of the whole (camera clock + --offset, GT y >= 0)")
+    ap.add_argument("--odometry", metavar="TUM", help="with --windows: also the distance the GT, this odometry "
+                    "trajectory (fgloc odometry) and the estimate cover per window, and their leads over it")
     args = ap.parse_args()
     est, rec = read_tum(args.estimate), read_recording(args.recording)
     r = estimate_heading_vs_motion(est, rec.groundtruth, lambda p: p[:, 1] >= 0.0, chord=args.chord,
@@ -314,6 +341,14 @@ if __name__ == "__main__":
         for w in heading_by_window(est, rec.groundtruth, [float(x) for x in args.windows.split(",")], args.offset):
             print(f"  {w['from_s']:5.1f}-{w['to_s']:5.1f} s: {w['n']:4d} frames, heading MAE {w['heading_mae_rad']:.3f} "
                   f"rad, {100 * w['share']:.0f} % of the error sum")
+    if args.odometry and not args.windows:
+        ap.error("--odometry needs --windows")
+    if args.odometry:
+        print("  window s      GT m  odometry m  estimate m | lead over the odometry: GT m  estimate m")
+        for w in progress_by_window(est, rec.groundtruth, read_tum(args.odometry),
+                                    [float(x) for x in args.windows.split(",")], args.offset):
+            print(f"  {w['from_s']:5.2f}-{w['to_s']:5.2f}  {w['gt_m']:6.3f}  {w['odometry_m']:10.3f}  "
+                  f"{w['estimate_m']:10.3f} | {w['gt_lead_m']:+26.3f}  {w['estimate_lead_m']:+10.3f}")
     if args.figure and not args.image:
         ap.error("--figure needs --image CONFIG (the BEV and lane settings)")
     if args.image:

@@ -167,6 +167,13 @@ class ParticleConfig(Section):
     temperature: float = Field(0.02, gt=0, description="likelihood exp(-d / temperature), d in [0, 1]")
     blur_m: float = Field(0.05, ge=0, description="Gaussian blur of map and mask before comparing, m")
     chamfer_truncate_m: float = Field(0.5, gt=0, description="chamfer: distance at which a miss stops costing more, m")
+    observed_weight: float = Field(
+        0.0, ge=0, description="weight of an observed-paint term added to the distance: the mean truncated "
+        "(chamfer_truncate_m) distance from observed paint to the nearest map paint of any class (a likelihood "
+        "field), which charges poses whose view leaves seen paint unexplained; 0 = off (on Duckietown's "
+        "cluttered masks 0.3 did not pay and 1.0 lost runs: README, real recordings)")
+    observed_points: int = Field(500, ge=10, description="observed-paint term: at most this many paint pixels, "
+                                 "evenly spread over the mask")
     paint_classes: list[PaintClass] | None = Field(
         None, description="chamfer by paint class: each class's map paint (map labels) is matched only to the "
         "observed paint of its lane colours, e.g. white and yellow apart, which tells a lane from its mirror image "

@@ -13,6 +13,7 @@ import re
 import time
 from collections import defaultdict, deque
 from dataclasses import dataclass, field, replace
+from typing import NamedTuple
 
 import cv2
 import numpy as np
@@ -63,6 +64,14 @@ class PoseEstimate:
     odometry: OdometryStep | None = None
     events: list[str] = field(default_factory=list)  # what happened this frame (faults, skips)
     dropped: bool = False            # the frame was not used (its time does not advance): nothing to write
+
+
+class Health(NamedTuple):
+    """Counters whose change from one frame to the next is a Localizer event."""
+    challenges: int   # PF searches along the routes started (paint matched the map badly)
+    recoveries: int   # those searches adopted (the PF relocalised)
+    gated: int        # PF poses the back end's gate refused
+    restarts: int     # back-end solver restarts (an ill-posed window)
 
 
 class StageTimer:
@@ -236,19 +245,17 @@ class Localizer:
         self._last = PoseEstimate(t, pose, cov + self.map_cov, pf_est, step, events)
         return self._last
 
-    def _health(self) -> tuple[int, int, int, int]:
-        """Counters whose change this frame is an event: PF searches started and adopted, gated factors,
-        back-end solver restarts."""
-        return (self.pf.n_challenges, self.pf.n_recoveries, getattr(self.backend, "n_gated", 0),
-                getattr(self.backend, "n_restarts", 0))
+    def _health(self) -> Health:
+        """Counters whose change this frame is an event."""
+        return Health(self.pf.n_challenges, self.pf.n_recoveries, getattr(self.backend, "n_gated", 0),
+                      getattr(self.backend, "n_restarts", 0))
 
-    def _health_events(self, t: float, before: tuple[int, int, int, int], pf_est: PfEstimate,
-                       no_paint: bool) -> list[str]:
+    def _health_events(self, t: float, before: Health, pf_est: PfEstimate, no_paint: bool) -> list[str]:
         """What the measurement side says this frame about the map: no paint in view for a while, the
         paint has matched the map badly for a while (a wrong or missing stretch of map, or a wrong lane
         mask), the PF relocalised, the back end refused the PF's pose as inconsistent with the odometry, or its
         solver failed and started over."""
-        challenges, recoveries, gated, restarts = self._health()
+        now = self._health()
         events = []
         if not no_paint:                                         # paint seen (or an occluded frame)
             if self._no_paint_t is not None and self._no_paint_logged:
@@ -259,16 +266,16 @@ class Localizer:
         elif not self._no_paint_logged and t - self._no_paint_t >= self.config.monitor.no_paint_s:
             events.append(f"no lane paint seen for {t - self._no_paint_t:.1f} s: the particles coast on odometry")
             self._no_paint_logged = True
-        if challenges > before[0]:
+        if now.challenges > before.challenges:
             events.append(f"lane paint matched the map badly for {self.config.pf.recovery_patience} updates "
                           f"(best score {pf_est.best_score:.2f}, usual {self.pf.score_reference:.2f}): map or lane "
                           "mask wrong here? searching along the routes")
-        if restarts > before[3]:
+        if now.restarts > before.restarts:
             events.append("back end: the solver failed on an ill-posed window; restarted from its prediction "
                           "(the window's factors dropped)")
-        if recoveries > before[1]:
+        if now.recoveries > before.recoveries:
             events.append("particle filter relocalised: the search along the routes matched better")
-        if gated > before[2]:
+        if now.gated > before.gated:
             self._gated_run += 1
             if self._gated_run % self.config.monitor.gated_run == 0:
                 events.append(f"PF pose disagreed with the odometry {self._gated_run} times in a row (outside the "

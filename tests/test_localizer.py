@@ -174,6 +174,28 @@ def test_missing_paint_and_a_wrong_map_are_logged(sim_clip, tmp_path):
     assert hits and first <= hits[0] <= last, (hits, first, last)
 
 
+def test_a_back_end_solver_failure_is_one_event_and_the_run_goes_on(sim_clip):
+    """gtsam raising inside the iSAM2 update (an ill-posed window, as on the lost Duckietown run) is reported
+    once as an event; the back end restarts at its prediction and the run ends where the vehicle is."""
+    rec = read_recording(sim_clip)
+    loc = Localizer(load_config(None), rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma)
+    solver, real_update, calls = loc.backend.solver, loc.backend.solver.update, []
+
+    def failing_update(*args):
+        calls.append(1)
+        if len(calls) == 40:
+            raise RuntimeError("Indeterminant linear system detected while working near variable 40")
+        return real_update(*args)
+
+    solver.update = failing_update
+    frames = list(rec.frames())
+    events = [(i, e) for i, f in enumerate(frames) for e in loc.process(f.image, f.t).events]
+    failed = [i for i, e in events if e.startswith("back end: the solver failed")]
+    assert loc.backend.n_restarts == 1 and len(failed) == 1 and loc.backend.solver is not solver
+    end = rec.groundtruth.poses[np.argmin(np.abs(rec.groundtruth.t - frames[-1].t))]
+    assert np.hypot(*(loc.backend.estimate()[0][:2] - end[:2])) < 0.3, "the restarted back end lost the track"
+
+
 def test_pf_seed_comes_from_the_config_unless_given(sim_clip):
     """pf.seed seeds the particle filter (eval/bench_mapping.py --pf-seeds repeats runs with it); an explicit
     seed argument wins."""

@@ -95,6 +95,40 @@ def test_a_class_scored_only_near_ignores_its_far_paint():
     assert d[0.4][2] > d[0.4][1] + 0.02         # a bar 0.25 m ahead that is not seen still costs
 
 
+def test_the_observed_paint_term_charges_a_pose_that_leaves_seen_paint_unexplained():
+    """A stop line (white class, as Duckietown's red) seen 0.5 m ahead but read as yellow: the map-to-observed
+    chamfer finds its map paint unmatched at the true pose and prefers a pose 0.12 m behind, where the line's
+    map paint lies just beyond the view. The observed-paint term (pf.observed_weight) charges that pose for
+    the seen line no map paint explains (0.12 m off: 0.6 of the truncation on 23 % of the observed paint)."""
+    road = two_lane_road()
+    (c0, r0), (c1, r1) = road.world_to_pixel(np.array([[1.48, -0.3], [1.52, 0.0]])).round().astype(int)
+    road.image[min(r0, r1):max(r0, r1) + 1, c0:c1 + 1] = 255
+    road.labels[min(r0, r1):max(r0, r1) + 1, c0:c1 + 1] = 1
+    obs = observed(TRUE[1])
+    xy = GRID.vehicle_points()
+    bar = ((np.abs(xy[..., 0] - 0.5) < 0.02) & (np.abs(xy[..., 1]) < 0.15)).astype(np.uint8) * 255
+    yellow = np.maximum(obs["yellow"], bar)                          # the line, in the wrong colour
+    binary = np.maximum(obs["white"], yellow)
+    true, behind = np.array([1.0, TRUE[1], 0.0]), np.array([0.88, TRUE[1], 0.0])  # line 0.5 and 0.62 m ahead
+    d = {w: pf(road, paint_classes=CLASSES, observed_weight=w).distances(
+        binary, np.array([true, behind]), class_masks=[obs["white"], yellow]) for w in (0.0, 3.0)}
+    assert d[0.0][1] < d[0.0][0] - 0.1         # map paint against the observation alone: the pose behind wins
+    assert d[3.0][0] < d[3.0][1] - 0.02        # with the seen paint against the map: the true pose
+
+
+def test_the_likelihood_field_is_the_truncated_distance_to_the_nearest_map_paint():
+    from fgloc.pf.similarity import LikelihoodField
+    field = LikelihoodField(two_lane_road(), truncate_m=0.2)       # white at y = +-0.3, yellow at 0 (9 px wide)
+    level, turned = np.array([[1.0, -0.15, 0.0]]), np.array([[1.0, -0.15, np.pi / 2]])
+    on_white, between = np.array([[0.2, -0.15]]), np.array([[0.2, -0.075]])
+    assert field.distance(on_white, level)[0] < 0.05                # map (1.2, -0.3)
+    assert field.distance(between, level)[0] == pytest.approx((0.075 - 0.0225) / 0.2, abs=0.03)  # 5 cm off yellow
+    assert field.distance(np.array([[5.0, 0.0]]), level)[0] == 1.0  # off the map
+    assert field.distance(np.array([[0.15, 0.0]]), turned)[0] < 0.05  # looking along +y: map (1.0, 0.0), yellow
+    assert field.distance(np.array([[0.0, 0.2]]), turned)[0] == pytest.approx((0.15 - 0.0225) / 0.2, abs=0.03)
+    #                          0.2 m to its left: map (0.8, -0.15), mid-lane
+
+
 def test_classes_need_chamfer_labels_and_known_colours():
     with pytest.raises(ValueError, match="chamfer"):
         pf(paint_classes=CLASSES, similarity="hog-l2")

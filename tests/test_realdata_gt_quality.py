@@ -163,3 +163,19 @@ def test_camera_vs_gt_figure_draws_the_frames_asked_for(sim_clip, tmp_path):
     for f, ts, hg, he in tiles:
         assert ts == pytest.approx(rec.timestamps[f] - rec.timestamps[0])
         assert he - hg == pytest.approx(np.radians(8.0), abs=1e-6)
+
+
+def test_progress_by_window_shows_a_gt_lag_and_an_estimate_stall():
+    """Odometry at a steady 0.4 m/s; the GT lags 0.1 m behind it over 2-3 s and is back by 4 s (read 0.1 s
+    later: ``offset``); the estimate stands still over 5-6 s. Per 1 s window: the chords and running leads."""
+    t = np.arange(0.0, 8.0, 0.01)
+    odo = Trajectory(t, np.column_stack([0.4 * t, np.zeros((len(t), 2))]))
+    lag = np.interp(t, [0.0, 2.0, 3.0, 4.0, 8.0], [0.0, 0.0, -0.1, 0.0, 0.0])
+    gt = Trajectory(t + 0.1, np.column_stack([0.4 * t + lag, np.zeros((len(t), 2))]))
+    stall = np.clip(t - 5.0, 0.0, 1.0) * 0.4
+    est = Trajectory(t, np.column_stack([0.4 * t - stall, np.zeros((len(t), 2))]))
+    w = _gq().progress_by_window(est, gt, odo, np.arange(0.0, 8.0, 1.0), offset=0.1)
+    assert [x["odometry_m"] for x in w] == pytest.approx([0.4] * 7)
+    assert [x["gt_lead_m"] for x in w] == pytest.approx([0, 0, -0.1, 0, 0, 0, 0], abs=1e-9)
+    assert [x["estimate_m"] for x in w] == pytest.approx([0.4] * 5 + [0.0, 0.4])
+    assert w[-1]["estimate_lead_m"] == pytest.approx(-0.4)

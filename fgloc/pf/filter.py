@@ -22,7 +22,7 @@ from ..config import ParticleConfig
 from ..formats.maps import LaneMap
 from ..geometry import compose, wrap_angle
 from .hog import HogParams
-from .similarity import make_similarity
+from .similarity import LikelihoodField, make_similarity
 from .views import MapViews
 
 log = logging.getLogger(__name__)
@@ -107,6 +107,8 @@ class ParticleFilter:
         self.views = self._views_for(valid)
         self.similarity = make_similarity(cfg.similarity, self.hog_params, min(self.views.pixel_size),
                                           cfg.chamfer_truncate_m)
+        self.field = LikelihoodField(lane_map, cfg.chamfer_truncate_m) if cfg.observed_weight > 0 else None
+        self._pixel_xy = grid.vehicle_points().reshape(-1, 2)  # vehicle (x, y) of every BEV pixel, row-major
         self.poses = np.zeros((0, 3))
         self.weights = np.zeros(0)
         self._bad = 0          # consecutive updates with a bad best score
@@ -207,11 +209,19 @@ class ParticleFilter:
         the chamfer of every class's map paint to the same class's observed paint, pooled over all paint."""
         poses = self.poses if poses is None else np.asarray(poses, float).reshape(-1, 3)
         if self.class_maps and class_masks is not None:
-            return self._class_distances(class_masks, poses, valid)
-        views = self._views_for(valid) if valid is not None else self.views
-        obs = self.similarity.prepare(views.observe(mask))
-        return np.concatenate([self.similarity.distance(obs, views.render(poses[i:i + _CHUNK]))
-                               for i in range(0, len(poses), _CHUNK)])
+            d = self._class_distances(class_masks, poses, valid)
+        else:
+            views = self._views_for(valid) if valid is not None else self.views
+            obs = self.similarity.prepare(views.observe(mask))
+            d = np.concatenate([self.similarity.distance(obs, views.render(poses[i:i + _CHUNK]))
+                                for i in range(0, len(poses), _CHUNK)])
+        if self.field is not None:  # plus the observed paint against the map (pf.observed_weight)
+            seen = np.asarray(mask).ravel() > 0
+            on = np.flatnonzero(seen if valid is None else seen & np.asarray(valid, bool).ravel())
+            if len(on):
+                on = on[np.linspace(0, len(on) - 1, min(len(on), self.cfg.observed_points)).astype(int)]
+                d = d + self.cfg.observed_weight * self.field.distance(self._pixel_xy[on], poses)
+        return d
 
     def _class_distances(self, class_masks: list[np.ndarray], poses: np.ndarray, valid) -> np.ndarray:
         if len(class_masks) != len(self.class_maps):

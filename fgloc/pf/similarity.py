@@ -10,10 +10,15 @@ is agnostic of which one it uses (config ``pf.similarity``):
 - ``chamfer``: mean distance from each view's paint to the nearest observed paint
   (exact Euclidean distance transform of the observation, truncated at ``truncate_m``), over ``truncate_m``.
 
+:class:`LikelihoodField` is the other direction, optionally added to any of them (``pf.observed_weight``): the
+mean distance from observed paint points to the nearest map paint, read per pose from the map's own distance
+transform.
+
 Distances become weights with a temperature: ``w_i ∝ exp(-(d_i - min d) / T)``.
 """
 from __future__ import annotations
 
+import cv2
 import numpy as np
 from scipy.ndimage import distance_transform_edt
 
@@ -74,6 +79,35 @@ class ChamferSimilarity:
     def pooled(cost: np.ndarray, paint: np.ndarray) -> np.ndarray:
         """Mean distance per unit of view paint; 1 for a view with no paint (it matches nothing)."""
         return np.where(paint > 1e-3, cost / np.maximum(paint, 1e-6), 1.0)
+
+
+class LikelihoodField:
+    """Observed paint against the map: for each pose, the mean truncated distance (over ``truncate_m``, so in
+    [0, 1]) from observed paint points to the nearest map paint of any class, read from the map's distance
+    transform (the likelihood field model, Thrun, Burgard and Fox, Probabilistic Robotics, 6.4).
+
+    The chamfer scores the view's map paint against the observation, so a pose whose view holds less map
+    paint is not charged for observed paint it leaves unexplained: at the Duckietown junction a stop line read
+    in the wrong colour holds the cloud where the line's map paint lies just beyond the view. This term
+    charges that pose for the seen line; on that run's cluttered masks it did not pay (README, real recordings).
+    """
+
+    def __init__(self, lane_map, truncate_m: float):
+        dt = distance_transform_edt(lane_map.image < 128) * lane_map.resolution
+        self.field = (np.minimum(dt, truncate_m) / truncate_m).astype(np.float32)
+        self.pixel_from_world = lane_map.world_to_pixel_matrix()
+
+    def distance(self, points: np.ndarray, poses: np.ndarray) -> np.ndarray:
+        """(N,) mean field value at ``points`` (K, 2, vehicle frame, m) seen from each of ``poses`` (N, 3);
+        off the map counts as far from paint (1)."""
+        c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
+        wx = poses[:, :1] + c * points[:, 0] - s * points[:, 1]
+        wy = poses[:, 1:2] + s * points[:, 0] + c * points[:, 1]
+        A = self.pixel_from_world  # axis-aligned: col from x, row from y
+        col = (A[0, 0] * wx + A[0, 2]).astype(np.float32)
+        row = (A[1, 1] * wy + A[1, 2]).astype(np.float32)
+        f = cv2.remap(self.field, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
+        return f.mean(axis=1)
 
 
 def make_similarity(kind: str, params: HogParams, pixel_m: float, truncate_m: float = 0.5):
