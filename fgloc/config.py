@@ -170,8 +170,9 @@ class ParticleConfig(Section):
     observed_weight: float = Field(
         0.0, ge=0, description="weight of an observed-paint term added to the distance: the mean truncated "
         "(chamfer_truncate_m) distance from observed paint to the nearest map paint of any class (a likelihood "
-        "field), which charges poses whose view leaves seen paint unexplained; 0 = off (on Duckietown's "
-        "cluttered masks 0.3 did not pay and 1.0 lost runs: README, real recordings)")
+        "field), which charges poses whose view leaves seen paint unexplained; 0 = off (0.3 lowered the "
+        "simulated kart's longitudinal and max errors, eval/suites/sim-observed-paint.yaml; on Duckietown's "
+        "cluttered masks it did not pay: README)")
     observed_points: int = Field(500, ge=10, description="observed-paint term: at most this many paint pixels, "
                                  "evenly spread over the mask")
     paint_classes: list[PaintClass] | None = Field(
