@@ -206,7 +206,9 @@ class ParticleFilter:
                   class_masks: list[np.ndarray] | None = None) -> np.ndarray:
         """Distance in [0, ~1] between the observed mask and each pose's map view (default: the particles).
         With paint classes and ``class_masks`` (one observed mask per class, in ``pf.paint_classes`` order)
-        the chamfer of every class's map paint to the same class's observed paint, pooled over all paint."""
+        the chamfer of every class's map paint to the same class's observed paint, pooled over all paint.
+        With ``pf.observed_weight`` > 0, plus that weight x the mean distance of the observed paint to the
+        map's (:class:`~fgloc.pf.similarity.LikelihoodField`)."""
         poses = self.poses if poses is None else np.asarray(poses, float).reshape(-1, 3)
         if self.class_maps and class_masks is not None:
             d = self._class_distances(class_masks, poses, valid)
