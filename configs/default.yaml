@@ -83,7 +83,7 @@ pf:
   temperature: 0.02  # likelihood exp(-d / temperature), d in [0, 1]
   blur_m: 0.05  # Gaussian blur of map and mask before comparing, m
   chamfer_truncate_m: 0.5  # chamfer: distance at which a miss stops costing more, m
-  observed_weight: 0.0  # weight of an observed-paint term added to the distance: the mean truncated (chamfer_truncate_m) distance from observed paint to the nearest map paint of any class (a likelihood field), which charges poses whose view leaves seen paint unexplained; 0 = off (0.3 lowered the simulated kart's longitudinal and max errors, eval/suites/sim-observed-paint.yaml; on Duckietown's cluttered masks it did not pay: README)
+  observed_weight: 0.3  # weight of an observed-paint term added to the distance: the mean truncated (chamfer_truncate_m) distance from observed paint to the nearest map paint of any class (a likelihood field), which charges poses whose view leaves seen paint unexplained; 0 = off (0.3 lowered the simulated kart's longitudinal and max errors, eval/suites/sim-observed-paint.yaml; on Duckietown's cluttered masks it did not pay, configs/duckietown.yaml turns it off: README; measured with the chamfer similarity only)
   observed_points: 500  # observed-paint term: at most this many paint pixels, evenly spread over the mask
   paint_classes: null  # chamfer by paint class: each class's map paint (map labels) is matched only to the observed paint of its lane colours, e.g. white and yellow apart, which tells a lane from its mirror image (the oncoming lane); each class {colours, labels, optionally max_ahead_m}; needs a map with paint labels (map.yaml 'labels' or labels.png); null: one class
   min_paint_fraction: 0.005  # skip the update when less than this fraction of seen BEV pixels is paint

@@ -38,6 +38,8 @@ pf:
                            # 2.9 to 4.6 cm lateral MAE, max 0.42 -> 0.64 m (eval/realdata.py), the cloud is often wider
   blur_m: 0.005
   chamfer_truncate_m: 0.2  # a stop line 0.2 m off still pulls the cloud (0.05: no gradient, the PF ran past stop lines 0.2-0.7 m behind)
+  observed_weight: 0.0  # no observed-paint term: the masks hold bright things no map paint explains, and at 0.3 the
+                       # vanishing-point camera lost 1 of 9 seed runs, at 1.0 the rigid one 9 of 15 (README, real recordings)
   motion_noise_min: [0.005, 0.003, 0.01]
   failed_step_sigma: [0.015, 0.005, 0.03]
   multimodal_separation_m: 0.1

@@ -168,11 +168,12 @@ class ParticleConfig(Section):
     blur_m: float = Field(0.05, ge=0, description="Gaussian blur of map and mask before comparing, m")
     chamfer_truncate_m: float = Field(0.5, gt=0, description="chamfer: distance at which a miss stops costing more, m")
     observed_weight: float = Field(
-        0.0, ge=0, description="weight of an observed-paint term added to the distance: the mean truncated "
+        0.3, ge=0, description="weight of an observed-paint term added to the distance: the mean truncated "
         "(chamfer_truncate_m) distance from observed paint to the nearest map paint of any class (a likelihood "
         "field), which charges poses whose view leaves seen paint unexplained; 0 = off (0.3 lowered the "
         "simulated kart's longitudinal and max errors, eval/suites/sim-observed-paint.yaml; on Duckietown's "
-        "cluttered masks it did not pay: README)")
+        "cluttered masks it did not pay, configs/duckietown.yaml turns it off: README; measured with the chamfer "
+        "similarity only)")
     observed_points: int = Field(500, ge=10, description="observed-paint term: at most this many paint pixels, "
                                  "evenly spread over the mask")
     paint_classes: list[PaintClass] | None = Field(

@@ -99,8 +99,10 @@ def observe(track, pose, valid, rng, dropout=0.1) -> np.ndarray:
     return mask.astype(np.uint8) * 255
 
 
-# the paper's HOG similarity on small views (fast tests); the chamfer default runs in the PF + Kalman test
-FAST = {"similarity": "hog-l2", "view_shape": (32, 64), "hog_cell": 4, "n_init": 1000, "n_particles": 150}
+# the paper's HOG similarity on small views (fast tests), without the observed-paint term (measured with the
+# chamfer only); the chamfer default runs in the PF + Kalman test
+FAST = {"similarity": "hog-l2", "view_shape": (32, 64), "hog_cell": 4, "n_init": 1000, "n_particles": 150,
+        "observed_weight": 0.0}
 
 
 # -- views ----------------------------------------------------------------------------------------------

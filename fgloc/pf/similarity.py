@@ -100,12 +100,12 @@ class LikelihoodField:
     def distance(self, points: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """(N,) mean field value at ``points`` (K, 2, vehicle frame, m) seen from each of ``poses`` (N, 3);
         off the map counts as far from paint (1)."""
-        c, s = np.cos(poses[:, 2:3]), np.sin(poses[:, 2:3])
-        wx = poses[:, :1] + c * points[:, 0] - s * points[:, 1]
-        wy = poses[:, 1:2] + s * points[:, 0] + c * points[:, 1]
-        A = self.pixel_from_world  # axis-aligned: col from x, row from y
-        col = (A[0, 0] * wx + A[0, 2]).astype(np.float32)
-        row = (A[1, 1] * wy + A[1, 2]).astype(np.float32)
+        # float32 throughout (what remap takes; half the time of float64 for a few mm of map pixel error at most)
+        p, q = np.asarray(points, np.float32), np.asarray(poses, np.float32)
+        c, s = np.cos(q[:, 2:3]), np.sin(q[:, 2:3])
+        A = self.pixel_from_world.astype(np.float32)  # axis-aligned: col from x, row from y
+        col = A[0, 0] * (q[:, :1] + c * p[:, 0] - s * p[:, 1]) + A[0, 2]
+        row = A[1, 1] * (q[:, 1:2] + s * p[:, 0] + c * p[:, 1]) + A[1, 2]
         f = cv2.remap(self.field, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
         return f.mean(axis=1)
 
