@@ -1,6 +1,6 @@
-# The PF's observed-paint term (pf.observed_weight, off by default) against none, iSAM2: the simulator
+# The PF's observed-paint term (pf.observed_weight, 0.3 by default) against none, iSAM2: the simulator
 # presets' 9 recordings (seeds 0-2, as eval/suites/sim-presets.yaml) and seeds 3-5 of realistic and hard.
-# python eval/suite.py eval/suites/sim-observed-paint.yaml --out results/suite-observed-paint
+# python eval/suite.py eval/suites/sim-observed-paint.yaml --out results/suite-observed-paint --publish docs/results/sim-observed-paint
 # (each recording is rendered once per swept value; about 25 minutes on two cores)
 name: the observed-paint term on the simulator
 jobs:
