@@ -288,10 +288,6 @@ def heading_by_window(est, gt, edges, offset: float = 0.0, exclude_y_below: floa
     return out
 
 
-def _xy_at(traj, t: np.ndarray) -> np.ndarray:
-    return np.column_stack([np.interp(t, traj.t, traj.poses[:, 0]), np.interp(t, traj.t, traj.poses[:, 1])])
-
-
 def progress_by_window(est, gt, odometry, edges, offset: float = 0.0) -> list[dict]:
     """Per window ``[edges[k], edges[k+1])`` (s from the estimate's first stamp): the chord (m, straight
     distance from the window's start to its end) of the GT (read at camera time + ``offset``), of the
@@ -299,8 +295,10 @@ def progress_by_window(est, gt, odometry, edges, offset: float = 0.0) -> list[di
     GT - odometry and estimate - odometry from the first edge: a lead (m) along the road over the
     odometry's steps, which hold their scale over seconds (a GT whose lead swings by 0.1 m while the
     odometry drives steadily has along-track noise of that size; an estimate whose lead drops stalled)."""
+    from fgloc.metrics import interpolate_poses
+
     t = est.t[0] + np.asarray(edges, float)
-    chords = {name: np.linalg.norm(np.diff(_xy_at(traj, t + dt), axis=0), axis=1)
+    chords = {name: np.linalg.norm(np.diff(interpolate_poses(traj.t, traj.poses, t + dt)[0][:, :2], axis=0), axis=1)
               for name, traj, dt in (("gt", gt, offset), ("odometry", odometry, 0.0), ("estimate", est, 0.0))}
     gt_lead = np.cumsum(chords["gt"] - chords["odometry"])
     est_lead = np.cumsum(chords["estimate"] - chords["odometry"])

@@ -99,7 +99,8 @@ class ParticleFilter:
         self._views: dict[tuple[int, bytes | None], MapViews] = {}
         # paint classes (pf.paint_classes): one map per class, each class's paint matched to its own colours
         self.class_maps = [lane_map.paint_of(c.labels) for c in cfg.paint_classes or []]
-        x_rows = grid.vehicle_points()[:, :1, 0]  # (H, 1) vehicle x of each BEV row
+        points = grid.vehicle_points()            # (H, W, 2) vehicle (x, y) of every BEV pixel
+        x_rows = points[:, :1, 0]                 # (H, 1) vehicle x of each BEV row
         self._class_near = [None if c.max_ahead_m is None else x_rows <= c.max_ahead_m for c in cfg.paint_classes or []]
         if self.class_maps and cfg.similarity != "chamfer":
             raise ValueError("pf.paint_classes needs pf.similarity chamfer")
@@ -108,7 +109,7 @@ class ParticleFilter:
         self.similarity = make_similarity(cfg.similarity, self.hog_params, min(self.views.pixel_size),
                                           cfg.chamfer_truncate_m)
         self.field = LikelihoodField(lane_map, cfg.chamfer_truncate_m) if cfg.observed_weight > 0 else None
-        self._pixel_xy = grid.vehicle_points().reshape(-1, 2)  # vehicle (x, y) of every BEV pixel, row-major
+        self._pixel_xy = points.reshape(-1, 2)  # row-major, for the observed-paint term
         self.poses = np.zeros((0, 3))
         self.weights = np.zeros(0)
         self._bad = 0          # consecutive updates with a bad best score

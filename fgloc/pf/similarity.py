@@ -95,7 +95,7 @@ class LikelihoodField:
     def __init__(self, lane_map, truncate_m: float):
         dt = distance_transform_edt(lane_map.image < 128) * lane_map.resolution
         self.field = (np.minimum(dt, truncate_m) / truncate_m).astype(np.float32)
-        self.pixel_from_world = lane_map.world_to_pixel_matrix()
+        self.pixel_from_world = lane_map.world_to_pixel_matrix().astype(np.float32)  # axis-aligned
 
     def distance(self, points: np.ndarray, poses: np.ndarray) -> np.ndarray:
         """(N,) mean field value at ``points`` (K, 2, vehicle frame, m) seen from each of ``poses`` (N, 3);
@@ -103,7 +103,7 @@ class LikelihoodField:
         # float32 throughout (what remap takes; half the time of float64 for a few mm of map pixel error at most)
         p, q = np.asarray(points, np.float32), np.asarray(poses, np.float32)
         c, s = np.cos(q[:, 2:3]), np.sin(q[:, 2:3])
-        A = self.pixel_from_world.astype(np.float32)  # axis-aligned: col from x, row from y
+        A = self.pixel_from_world  # col from x, row from y
         col = A[0, 0] * (q[:, :1] + c * p[:, 0] - s * p[:, 1]) + A[0, 2]
         row = A[1, 1] * (q[:, 1:2] + s * p[:, 0] + c * p[:, 1]) + A[1, 2]
         f = cv2.remap(self.field, col, row, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=1.0)
