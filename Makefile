@@ -5,7 +5,10 @@ STAMP := .make/installed
 
 .PHONY: setup demo test lint clean
 
-setup: $(STAMP)
+# The stamp alone can go stale (a fresh Python environment with the checkout kept), so check the import too.
+setup:
+	@(cd / && $(PYTHON) -c 'import fgloc, gtsam, open3d') 2>/dev/null || rm -f $(STAMP)
+	@$(MAKE) --no-print-directory $(STAMP)
 
 # open3d needs the system library libusb-1.0-0; install it (apt) when it is absent.
 $(STAMP): pyproject.toml
