@@ -169,6 +169,7 @@ class Localizer:
         self.pitch = (PitchMonitor(o.pitch_monitor_window, o.pitch_monitor_deg, o.pitch_monitor_z,
                                    o.pitch_monitor_persist_s) if o.pitch_monitor else None)
         self._graph = self.backend_kind == "isam2"  # takes decorrelated PF factors (prior=...)
+        self._pf_fused = True  # every PF update so far reached the back ends (the start cloud is their prior)
         b = config.backend
         self._motion = MotionFallback(b.odometry_fallback_xy, b.odometry_fallback_yaw,
                                       curvature=b.odometry_fallback_curvature, window=b.odometry_fallback_window)
@@ -231,11 +232,17 @@ class Localizer:
                   else prior)
         self.timer.lap("pf")
         if pf_est.updated and pf_est.settled and not pf_est.multimodal:         # PF cloud -> pose factor
+            # After updates that were not fused (an unsettled or split cloud: a start, a blind spell) the
+            # prior cloud holds masks the back ends never got; dividing them out would remove information
+            # they do not have, so the first fused update after them is the (inflated) posterior itself.
             for b in self._backends():
-                if b is self.backend and not self._graph:
+                if (b is self.backend and not self._graph) or not self._pf_fused:
                     b.add_measurement(t, pf_est.pose, pf_est.cov)
                 else:
                     b.add_measurement(t, pf_est.pose, pf_est.cov, prior=(prior.pose, prior.cov))
+            self._pf_fused = True
+        elif pf_est.updated:
+            self._pf_fused = False
         pose, cov = self.backend.estimate()                                     # fused estimate
         if self._pf_in_trouble(pf_est, cov):
             self.pf.recenter(pose, cov)                                         # graph pulls the PF back

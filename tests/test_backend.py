@@ -293,13 +293,30 @@ def test_equivalent_measurement_divides_out_the_prior():
     assert np.sqrt(R3[0, 0]) == pytest.approx(10 * np.sqrt(post_cov[0, 0]), rel=0.2)
 
 
+def test_a_decorrelated_factor_far_from_its_cloud_is_weakened():
+    # A mask that adds little (posterior barely tighter than the prior) turns a small difference of the two
+    # cloud means - Monte Carlo noise - into a factor metres away. With max_shift the factor keeps its mean
+    # but its covariance grows with (shift / max_shift)^2; below max_shift nothing changes.
+    P = np.diag([0.1, 0.01, 0.001])
+    post, post_cov = np.array([0.15, 0.0, 0.0]), np.diag([0.09, 0.01, 0.001])  # 15 cm along: noise
+    z, R = equivalent_measurement(np.zeros(3), P, post, post_cov)
+    shift = np.linalg.norm((z - post) / np.sqrt(np.diag(post_cov)))  # in posterior sigmas
+    assert z[0] > 1.4 and shift > 4                              # 1.5 m along: 10x the means' difference
+    z2, R2 = equivalent_measurement(np.zeros(3), P, post, post_cov, max_shift=3.0)
+    np.testing.assert_allclose(z2, z)
+    np.testing.assert_allclose(R2, R * (shift / 3.0) ** 2)
+    z3, R3 = equivalent_measurement(np.zeros(3), P, post, post_cov, max_shift=100.0)
+    np.testing.assert_allclose(R3, R)
+
+
 def test_decorrelated_measurements_do_not_count_the_odometry_twice():
     # A PF that is itself the exact Kalman filter of (odometry, fixes): feeding its posteriors as pose
     # factors counts the odometry again and shrinks the covariance below the truth; the decorrelated
     # factors reproduce the optimal (batch) covariance.
     gt = square_loop()
     deltas, odo_cov, meas, meas_cov = noisy_chain(gt, [0.02, 0.01, 0.005], 1, [0.1, 0.1, 0.03], seed=4)
-    cfg = no_gate(relinearize_threshold=1e-4, robust_kernel="none")
+    # exact Gaussian clouds (no Monte Carlo noise): the far-factor cap would only blur the algebra under test
+    cfg = no_gate(relinearize_threshold=1e-4, robust_kernel="none", decorrelate_max_shift=None)
     plain, decor, ref = OnlineGraph(cfg), OnlineGraph(cfg), BatchGraph(cfg)
     p0 = np.diag([0.05, 0.05, 0.02]) ** 2
     pf, pf_cov = gt[0].copy(), p0.copy()

@@ -276,3 +276,29 @@ def test_localize_keeps_every_event_in_events_csv(sim_clip, tmp_path):
     for r in rows:
         counts[event_kind(r["event"])] = counts.get(event_kind(r["event"]), 0) + 1
     assert summary["events"] == counts and json.loads((out / "summary.json").read_text())["events"] == counts
+
+
+def test_after_unfused_updates_the_posterior_is_fused_not_decorrelated(sim_clip):
+    """The PF cloud before an update holds every mask since the start; the graph got only the fused ones.
+    After updates that were not fused (the dense cloud that bridges a 1 s black spell, not settled yet) the
+    first fused update must be the posterior itself (no prior to divide out), every later one decorrelated."""
+    rec = read_recording(sim_clip)
+    loc = Localizer(load_config(None), rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma)
+    real_add, calls = loc.backend.add_measurement, []
+
+    def add(t, pose, cov, **kw):
+        calls.append((t, kw.get("prior") is not None))
+        return real_add(t, pose, cov, **kw)
+
+    loc.backend.add_measurement = add
+    expect_prior, n_unfused = True, 0  # the start cloud is the back end's own prior
+    for i, f in enumerate(rec.frames()):
+        n = len(calls)
+        est = loc.process(np.zeros_like(f.image) if 60 <= i < 90 else f.image, f.t)
+        if len(calls) > n:
+            assert calls[-1][1] == expect_prior, f"t={est.t}: decorrelated={calls[-1][1]}, expected {expect_prior}"
+            expect_prior = True
+        elif est.pf is not None and est.pf.updated:
+            expect_prior, n_unfused = False, n_unfused + 1
+    assert n_unfused and not all(p for _, p in calls), "the spell must be followed by unfused updates"
+    assert sum(p for _, p in calls) > len(calls) // 2

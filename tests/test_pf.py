@@ -453,3 +453,14 @@ def test_run_pf_kalman_fuses_the_front_end_with_odometry(track, valid):
     assert res.poses.shape == (60, 3) and res.covs.shape == (60, 3, 3)
     assert np.abs(e[10:, 1]).mean() < 0.03   # lateral MAE of the fused track under 3 cm
     assert np.abs(e[10:, 2]).mean() < 0.01   # heading MAE under 0.01 rad
+
+
+def test_observed_paint_term_keeps_to_the_filter_valid_mask_when_a_call_gives_none(track, valid):
+    # paint outside the camera-seen area (a mask from elsewhere) must not count, as for the map views
+    pf = ParticleFilter(ParticleConfig(**{**FAST, "observed_weight": 0.3}), track, GRID, seed=0, valid=valid)
+    pose = drive(track.routes["lap"].points, 1, s0=30.0)[0]
+    pf.init(pose, [0.2, 0.2, 0.05])
+    mask = observe(track, pose, valid, np.random.default_rng(0), dropout=0.0)
+    assert (~valid).any()
+    mask[~valid] = 1                                              # paint where the camera sees nothing
+    np.testing.assert_allclose(pf.distances(mask), pf.distances(mask, valid=valid))

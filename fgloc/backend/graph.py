@@ -76,8 +76,8 @@ def local_to_map_cov(cov_local, yaw) -> np.ndarray:
     return rotate_cov(cov_local, yaw)
 
 
-def equivalent_measurement(prior_pose, prior_cov, post_pose, post_cov, max_sigma_ratio: float = 10.0
-                           ) -> tuple[np.ndarray, np.ndarray] | None:
+def equivalent_measurement(prior_pose, prior_cov, post_pose, post_cov, max_sigma_ratio: float = 10.0,
+                           max_shift: float | None = None) -> tuple[np.ndarray, np.ndarray] | None:
     """The Gaussian pose measurement that turns the cloud before an update into the cloud after it.
 
     Information form, linearised at ``post_pose`` (map frame): Λ_z = Λ_post - Λ_prior and
@@ -86,6 +86,11 @@ def equivalent_measurement(prior_pose, prior_cov, post_pose, post_cov, max_sigma
     twice. Directions where the update added (almost) no information - Λ_z's eigenvalues, in units of
     the posterior sigmas, below ``max_sigma_ratio⁻²`` or negative from particle noise - get that largest
     sigma instead. None when the update added no information at all (skipped or degenerate update).
+
+    ``max_shift``: the two cloud means carry Monte Carlo noise, and z amplifies it by Λ_z⁻¹Λ_prior where
+    this mask added little, so z can land metres from both clouds. When z lies r > ``max_shift``
+    posterior sigmas from the posterior mean, its covariance is scaled by (r / max_shift)²: a factor
+    may not pull further than the cloud it came from, unless it is weak. The mean is kept.
     """
     post_pose = np.asarray(post_pose, float)
     post_cov = floor_cov(post_cov, [1e-6, 1e-6, 1e-7])  # a collapsed cloud is not infinitely certain
@@ -102,9 +107,14 @@ def equivalent_measurement(prior_pose, prior_cov, post_pose, post_cov, max_sigma
         return None
     info_z = vec @ np.diag(np.maximum(lam, floor)) @ vec.T
     d_prior = pose_residual(prior_pose, post_pose) / scale
-    z = post_pose + scale * np.linalg.solve(info_z, -info_prior @ d_prior)
+    shift = np.linalg.solve(info_z, -info_prior @ d_prior)  # z - post, in posterior sigmas
+    z = post_pose + scale * shift
     z[2] = wrap_angle(z[2])
-    return z, np.linalg.inv(info_z) * norm
+    cov = np.linalg.inv(info_z) * norm
+    r = float(np.linalg.norm(shift))
+    if max_shift is not None and r > max_shift:
+        cov = cov * (r / max_shift) ** 2
+    return z, cov
 
 
 class Factors:
@@ -296,7 +306,8 @@ class GraphBackend:
             self.stats.not_key += 1
             return False
         if prior is not None:
-            z = equivalent_measurement(prior[0], prior[1], pose, cov, self.cfg.decorrelate_max_sigma_ratio)
+            z = equivalent_measurement(prior[0], prior[1], pose, cov, self.cfg.decorrelate_max_sigma_ratio,
+                                       self.cfg.decorrelate_max_shift)
             if z is None:
                 self.stats.no_info += 1
                 return False

@@ -219,7 +219,7 @@ class ParticleFilter:
             d = np.concatenate([self.similarity.distance(obs, views.render(poses[i:i + _CHUNK]))
                                 for i in range(0, len(poses), _CHUNK)])
         if self.field is not None:  # plus the observed paint against the map (pf.observed_weight)
-            seen = np.asarray(mask).ravel() > 0
+            seen, valid = np.asarray(mask).ravel() > 0, self._valid if valid is None else valid
             on = np.flatnonzero(seen if valid is None else seen & np.asarray(valid, bool).ravel())
             if len(on):
                 on = on[np.linspace(0, len(on) - 1, min(len(on), self.cfg.observed_points)).astype(int)]
