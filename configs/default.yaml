@@ -128,7 +128,7 @@ backend:
   robust_param: 4.0  # kernel width on the whitened (Mahalanobis) error, sigmas
   measurement_cov_scale: 4.0  # variance inflation of particle-filter pose factors, against double counting the odometry and earlier masks already inside the particle cloud (not applied to factors decorrelated with the cloud before the update)
   decorrelate_max_sigma_ratio: 10.0  # decorrelated pose factors (prior cloud given): largest sigma, as a multiple of the posterior's, in directions the mask did not inform
-  decorrelate_max_shift: 10.0  # decorrelated pose factors: a factor whose mean lies more than this many posterior sigmas from the cloud's mean has its covariance scaled by (shift / this)^2, so it cannot pull further than the cloud itself (Monte Carlo noise of the two cloud means, amplified where this mask added little); null: no cap
+  decorrelate_max_shift: 10.0  # decorrelated pose factors whose mean lies more than this many posterior sigmas from the cloud's own mean are skipped: the two cloud means' Monte Carlo noise, amplified where this mask added little, not a measurement; null: keep them all
   measurement_floor_xy: 0.02  # smallest sigma of a pose factor, x and y, m
   measurement_floor_yaw: 0.005  # smallest sigma of a pose factor, yaw, rad
   map_sigma_xy: 0.03  # accuracy of the map itself (a drawn or built map: a few cm; 0 for a map exact by construction), x and y, m: added to every reported covariance, whatever the back end, because a map error is shared by all frames nearby and does not average out

@@ -1,7 +1,7 @@
 """Where the decorrelated PF pose factors lie: an iSAM2 localisation of one recording, and for every PF update
 the back end decorrelates (``fgloc.backend.graph.equivalent_measurement``) how far the factor's mean lies
-from the cloud's own (posterior) mean, in posterior sigmas and in metres, before the far-factor cap
-(``backend.decorrelate_max_shift``), and how many factors the cap weakens.
+from the cloud's own (posterior) mean, in posterior sigmas (``fgloc.backend.graph.shift_sigmas``) and in
+metres, and how many of them the back end skips as too far (``backend.decorrelate_max_shift``).
 
     OMP_NUM_THREADS=1 python eval/decorrelated_factors.py RECORDING [--config YAML] [--set section.key=value ...]
 
@@ -25,18 +25,17 @@ from fgloc.pipeline import localize_recording
 def trace(recording: Path, config: Path | None = None, sets: list[str] | None = None) -> dict:
     """Localise ``recording`` (iSAM2) and return per decorrelated factor: ``shift`` (posterior sigmas, the
     norm over x, y, yaw), ``metres`` (xy distance of the factor's mean from the posterior mean) and
-    ``max_shift`` (the config's cap)."""
+    ``max_shift`` (the config's limit)."""
     cfg = load_config(config, sets or [])
     real = graph.equivalent_measurement
     rows = []
 
-    def traced(prior_pose, prior_cov, post_pose, post_cov, max_sigma_ratio=10.0, max_shift=None):
-        out = real(prior_pose, prior_cov, post_pose, post_cov, max_sigma_ratio)  # uncapped, to measure
+    def traced(prior_pose, prior_cov, post_pose, post_cov, *args):
+        out = real(prior_pose, prior_cov, post_pose, post_cov, *args)
         if out is not None:
-            scale = np.sqrt(np.diag(graph.floor_cov(post_cov, [1e-6, 1e-6, 1e-7])))
-            shift = graph.pose_residual(out[0], post_pose) / scale
-            rows.append((np.linalg.norm(shift), np.hypot(*(out[0][:2] - np.asarray(post_pose)[:2]))))
-        return real(prior_pose, prior_cov, post_pose, post_cov, max_sigma_ratio, max_shift)
+            rows.append((graph.shift_sigmas(out[0], post_pose, post_cov),
+                         np.hypot(*(out[0][:2] - np.asarray(post_pose)[:2]))))
+        return out
 
     graph.equivalent_measurement = traced
     try:
@@ -65,8 +64,8 @@ def main() -> None:
     print("shift from the cloud mean, m (xy):           p50/p90/p99/max",
           " / ".join(f"{v:.3f}" for v in np.percentile(m, pct)))
     print(f"share beyond 3 sigmas {np.mean(s > 3):.3f}, beyond 10 {np.mean(s > 10):.3f}")
-    print(f"cap (backend.decorrelate_max_shift) {cap}: weakens "
-          + ("none (no cap)" if cap is None else f"{np.mean(s > cap):.3f} of them"))
+    print(f"backend.decorrelate_max_shift {cap}: "
+          + ("none skipped" if cap is None else f"{np.mean(s > cap):.3f} of them skipped as too far"))
 
 
 if __name__ == "__main__":

@@ -257,10 +257,9 @@ class BackendConfig(Section):
         10.0, gt=1, description="decorrelated pose factors (prior cloud given): largest sigma, as a multiple of "
                                 "the posterior's, in directions the mask did not inform")
     decorrelate_max_shift: float | None = Field(
-        10.0, gt=0, description="decorrelated pose factors: a factor whose mean lies more than this many posterior "
-                               "sigmas from the cloud's mean has its covariance scaled by (shift / this)^2, so it "
-                               "cannot pull further than the cloud itself (Monte Carlo noise of the two cloud means, "
-                               "amplified where this mask added little); null: no cap")
+        10.0, gt=0, description="decorrelated pose factors whose mean lies more than this many posterior sigmas from "
+                                "the cloud's own mean are skipped: the two cloud means' Monte Carlo noise, amplified "
+                                "where this mask added little, not a measurement; null: keep them all")
     measurement_floor_xy: float = Field(0.02, gt=0, description="smallest sigma of a pose factor, x and y, m")
     measurement_floor_yaw: float = Field(0.005, gt=0, description="smallest sigma of a pose factor, yaw, rad")
     map_sigma_xy: float = Field(

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from fgloc.backend.batch import BatchGraph
-from fgloc.backend.graph import Factors, equivalent_measurement
+from fgloc.backend.graph import Factors, equivalent_measurement, shift_sigmas
 from fgloc.backend.isam import OnlineGraph
 from fgloc.backend.odometry_only import OdometryOnly, compose_with_cov, floor_cov, kalman_fuse, wheel_delta
 from fgloc.config import BackendConfig
@@ -293,20 +293,21 @@ def test_equivalent_measurement_divides_out_the_prior():
     assert np.sqrt(R3[0, 0]) == pytest.approx(10 * np.sqrt(post_cov[0, 0]), rel=0.2)
 
 
-def test_a_decorrelated_factor_far_from_its_cloud_is_weakened():
+def test_a_decorrelated_factor_far_from_its_cloud_is_skipped():
     # A mask that adds little (posterior barely tighter than the prior) turns a small difference of the two
-    # cloud means - Monte Carlo noise - into a factor metres away. With max_shift the factor keeps its mean
-    # but its covariance grows with (shift / max_shift)^2; below max_shift nothing changes.
+    # cloud means - Monte Carlo noise - into a factor metres away: 10x the means' difference here.
     P = np.diag([0.1, 0.01, 0.001])
     post, post_cov = np.array([0.15, 0.0, 0.0]), np.diag([0.09, 0.01, 0.001])  # 15 cm along: noise
-    z, R = equivalent_measurement(np.zeros(3), P, post, post_cov)
-    shift = np.linalg.norm((z - post) / np.sqrt(np.diag(post_cov)))  # in posterior sigmas
-    assert z[0] > 1.4 and shift > 4                              # 1.5 m along: 10x the means' difference
-    z2, R2 = equivalent_measurement(np.zeros(3), P, post, post_cov, max_shift=3.0)
-    np.testing.assert_allclose(z2, z)
-    np.testing.assert_allclose(R2, R * (shift / 3.0) ** 2)
-    z3, R3 = equivalent_measurement(np.zeros(3), P, post, post_cov, max_shift=100.0)
-    np.testing.assert_allclose(R3, R)
+    z, _ = equivalent_measurement(np.zeros(3), P, post, post_cov)
+    shift = shift_sigmas(z, post, post_cov)
+    assert z[0] > 1.4 and shift == pytest.approx(np.linalg.norm((z - post) / np.sqrt(np.diag(post_cov))))
+    for max_shift, kept in ((None, True), (shift * 1.01, True), (shift * 0.99, False)):
+        g = OnlineGraph(holonomic(gate_chi2=None, decorrelate_max_shift=max_shift))
+        g.add_prior(0.0, np.zeros(3), np.diag([0.01, 0.01, 0.001]))
+        assert g.add_measurement(0.0, post, post_cov, prior=(np.zeros(3), P)) is kept
+        assert g.stats.far == (not kept) and g.stats.factors == kept
+        assert bool(g.estimate()[0][0] > 0.01) is kept               # the kept factor pulls along x
+
 
 
 def test_decorrelated_measurements_do_not_count_the_odometry_twice():

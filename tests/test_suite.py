@@ -59,3 +59,17 @@ def test_group_summary_over_a_swept_job():
     assert (s["lat"]["min"], s["lat"]["max"]) == (2.0, 4.0)
     small = group_summary(rows, "d", {"lat": ("metrics.m", 1.0)}, keep=lambda r: r["metrics"]["m"] < 0.03)
     assert small["kept"] == 1 and small["lat"]["values"] == [0.02]
+
+
+def test_summarise_laps_counts_lost_laps_and_takes_medians(tmp_path):
+    """tools/summarise_laps.py, the README's 10-lap summary: a lap over 1 m max error is lost; medians of laps."""
+    from conftest import REPO, load_script
+    mod = load_script(REPO / "tools" / "summarise_laps.py")
+    cols = ["recording", "backend", "lateral MAE m", "heading MAE rad", "heading MAE straights rad",
+            "longitudinal RMSE m", "max error m", "inside 2 sigma (NEES)"]
+    laps = [("a", "isam2", 0.01, 0.002, 0.001, 0.03, 0.2, 0.99), ("b", "isam2", 0.03, 0.004, 0.003, 0.05, 1.5, 0.5),
+            ("c", "isam2", 0.02, 0.003, 0.002, 0.04, 0.3, 0.9)]
+    path = tmp_path / "results.csv"
+    path.write_text("\n".join([",".join(cols)] + [",".join(map(str, r)) for r in laps]) + "\n")
+    row = mod.summarise(path)[-1]
+    assert row == ("| PF + iSAM2 online | 1 of 3 | 0.020 | 0.0030 / 0.0020 | 0.040 | 0.67 / 1.50 | 0.90 / 0.50 |")

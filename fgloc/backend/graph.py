@@ -52,6 +52,7 @@ from ..geometry import compose_with_cov, rotate_cov, wrap_angle
 from .odometry_only import floor_cov, kalman_fuse, mahalanobis2, pose_residual
 
 LOOSE_SIGMA = np.array([10.0, 10.0, np.pi])  # the widest prior (m, m, rad): where a failed solve starts over from
+POSE_COV_FLOOR = [1e-6, 1e-6, 1e-7]  # variances (m², m², rad²) under a PF cloud's covariance
 
 
 def solver_error(err: Exception) -> str:
@@ -76,8 +77,8 @@ def local_to_map_cov(cov_local, yaw) -> np.ndarray:
     return rotate_cov(cov_local, yaw)
 
 
-def equivalent_measurement(prior_pose, prior_cov, post_pose, post_cov, max_sigma_ratio: float = 10.0,
-                           max_shift: float | None = None) -> tuple[np.ndarray, np.ndarray] | None:
+def equivalent_measurement(prior_pose, prior_cov, post_pose, post_cov, max_sigma_ratio: float = 10.0
+                           ) -> tuple[np.ndarray, np.ndarray] | None:
     """The Gaussian pose measurement that turns the cloud before an update into the cloud after it.
 
     Information form, linearised at ``post_pose`` (map frame): Λ_z = Λ_post - Λ_prior and
@@ -86,19 +87,14 @@ def equivalent_measurement(prior_pose, prior_cov, post_pose, post_cov, max_sigma
     twice. Directions where the update added (almost) no information - Λ_z's eigenvalues, in units of
     the posterior sigmas, below ``max_sigma_ratio⁻²`` or negative from particle noise - get that largest
     sigma instead. None when the update added no information at all (skipped or degenerate update).
-
-    ``max_shift``: the two cloud means carry Monte Carlo noise, and z amplifies it by Λ_z⁻¹Λ_prior where
-    this mask added little, so z can land metres from both clouds. When z lies r > ``max_shift``
-    posterior sigmas from the posterior mean, its covariance is scaled by (r / max_shift)²: a factor
-    may not pull further than the cloud it came from, unless it is weak. The mean is kept.
     """
     post_pose = np.asarray(post_pose, float)
-    post_cov = floor_cov(post_cov, [1e-6, 1e-6, 1e-7])  # a collapsed cloud is not infinitely certain
+    post_cov = floor_cov(post_cov, POSE_COV_FLOOR)  # a collapsed cloud is not infinitely certain
     scale = np.sqrt(np.diag(post_cov))
     norm = np.outer(scale, scale)
     try:
         info_post = np.linalg.inv(post_cov / norm)      # in units of the posterior sigmas
-        info_prior = np.linalg.inv(floor_cov(prior_cov, [1e-6, 1e-6, 1e-7]) / norm)
+        info_prior = np.linalg.inv(floor_cov(prior_cov, POSE_COV_FLOOR) / norm)
     except np.linalg.LinAlgError:
         return None
     lam, vec = np.linalg.eigh(info_post - info_prior)
@@ -107,14 +103,17 @@ def equivalent_measurement(prior_pose, prior_cov, post_pose, post_cov, max_sigma
         return None
     info_z = vec @ np.diag(np.maximum(lam, floor)) @ vec.T
     d_prior = pose_residual(prior_pose, post_pose) / scale
-    shift = np.linalg.solve(info_z, -info_prior @ d_prior)  # z - post, in posterior sigmas
-    z = post_pose + scale * shift
+    z = post_pose + scale * np.linalg.solve(info_z, -info_prior @ d_prior)
     z[2] = wrap_angle(z[2])
-    cov = np.linalg.inv(info_z) * norm
-    r = float(np.linalg.norm(shift))
-    if max_shift is not None and r > max_shift:
-        cov = cov * (r / max_shift) ** 2
-    return z, cov
+    return z, np.linalg.inv(info_z) * norm
+
+
+def shift_sigmas(z, post_pose, post_cov) -> float:
+    """How far a decorrelated factor's mean ``z`` lies from its cloud's (posterior) mean, in posterior
+    sigmas (norm over x, y, yaw). The two cloud means carry Monte Carlo noise and z amplifies it by
+    Λ_z⁻¹Λ_prior where the mask added little, so a large shift marks a factor made of noise."""
+    scale = np.sqrt(np.diag(floor_cov(post_cov, POSE_COV_FLOOR)))
+    return float(np.linalg.norm(pose_residual(z, post_pose) / scale))
 
 
 class Factors:
@@ -188,6 +187,7 @@ class BackendStats:
     multimodal: int = 0        # skipped: cloud multimodal
     not_key: int = 0           # skipped: frame not a key
     no_info: int = 0           # skipped: decorrelated update without information
+    far: int = 0               # skipped: decorrelated factor more than decorrelate_max_shift from its cloud
     gated: int = 0             # skipped: Mahalanobis gate
     gate_forced: int = 0       # outside the gate, accepted without kernel after gate_reset_after rejections
     failed_odometry: int = 0   # steps replaced by the constant-velocity fallback
@@ -288,7 +288,8 @@ class GraphBackend:
         ``keyframes: motion`` pass no prior: the masks of the skipped non-key frames would be lost.
 
         Returns True when a factor was added. Skipped (False): ``multimodal`` clouds, frames that are not
-        keys (the next key's cloud contains this frame's mask anyway), updates without information, and
+        keys (the next key's cloud contains this frame's mask anyway), updates without information,
+        decorrelated factors more than ``decorrelate_max_shift`` posterior sigmas from their cloud, and
         measurements outside the Mahalanobis gate. When more than ``gate_reset_after`` gated measurements
         in a row also agree with each other (moved along by the odometry, same gate), the filter is
         consistently somewhere else and the graph is taken to be the one lost: measurements are then added
@@ -306,10 +307,13 @@ class GraphBackend:
             self.stats.not_key += 1
             return False
         if prior is not None:
-            z = equivalent_measurement(prior[0], prior[1], pose, cov, self.cfg.decorrelate_max_sigma_ratio,
-                                       self.cfg.decorrelate_max_shift)
+            z = equivalent_measurement(prior[0], prior[1], pose, cov, self.cfg.decorrelate_max_sigma_ratio)
             if z is None:
                 self.stats.no_info += 1
+                return False
+            far = self.cfg.decorrelate_max_shift
+            if far is not None and shift_sigmas(z[0], pose, cov) > far:  # Monte Carlo noise, not a measurement
+                self.stats.far += 1
                 return False
             pose, meas_cov = z[0], floor_cov(z[1], self.factors.measurement_floor)
         else:
