@@ -72,6 +72,7 @@ class Health(NamedTuple):
     recoveries: int   # those searches adopted (the PF relocalised)
     gated: int        # PF poses the back end's gate refused
     restarts: int     # back-end solver restarts (an ill-posed window)
+    far: int          # decorrelated PF factors the back end skipped as too far from their cloud
 
 
 class StageTimer:
@@ -255,7 +256,7 @@ class Localizer:
     def _health(self) -> Health:
         """Counters whose change this frame is an event."""
         return Health(self.pf.n_challenges, self.pf.n_recoveries, getattr(self.backend, "n_gated", 0),
-                      getattr(self.backend, "n_restarts", 0))
+                      getattr(self.backend, "n_restarts", 0), getattr(self.backend, "n_far", 0))
 
     def _health_events(self, t: float, before: Health, pf_est: PfEstimate, no_paint: bool) -> list[str]:
         """What the measurement side says this frame about the map: no paint in view for a while, the
@@ -287,8 +288,8 @@ class Localizer:
             if self._gated_run % self.config.monitor.gated_run == 0:
                 events.append(f"PF pose disagreed with the odometry {self._gated_run} times in a row (outside the "
                               "back end's gate, not fused): map or lane mask wrong here?")
-        elif pf_est.updated and pf_est.settled and not pf_est.multimodal:
-            self._gated_run = 0  # a PF pose was fused again
+        elif pf_est.updated and pf_est.settled and not pf_est.multimodal and now.far == before.far:
+            self._gated_run = 0  # a PF pose was fused again (one skipped as too far neither breaks nor adds)
         return events
 
     def _check_pitch(self, step: OdometryStep | None) -> list[str]:

@@ -234,6 +234,11 @@ class GraphBackend:
         """Measurements rejected by the Mahalanobis gate so far (as :class:`KalmanBackend` counts them)."""
         return self.stats.gated
 
+    @property
+    def n_far(self) -> int:
+        """Decorrelated PF factors skipped so far as too far from their own cloud (``decorrelate_max_shift``)."""
+        return self.stats.far
+
     def add_prior(self, t: float, pose, cov) -> None:
         """Prior on the pose at ``t`` (map frame). The first call starts the graph; a later call at a new
         time starts a new key linked to nothing but this prior (relocalisation)."""
