@@ -54,7 +54,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], help="config override section.key=value")
     a = ap.parse_args()
     r = trace(a.recording, a.config, a.set)
-    s, m, cap = r["shift"], r["metres"], r["max_shift"]
+    s, m, limit = r["shift"], r["metres"], r["max_shift"]
     if not len(s):
         raise SystemExit("no decorrelated factors (did the PF ever fuse?)")
     pct = (50, 90, 99, 100)
@@ -64,8 +64,8 @@ def main() -> None:
     print("shift from the cloud mean, m (xy):           p50/p90/p99/max",
           " / ".join(f"{v:.3f}" for v in np.percentile(m, pct)))
     print(f"share beyond 3 sigmas {np.mean(s > 3):.3f}, beyond 10 {np.mean(s > 10):.3f}")
-    print(f"backend.decorrelate_max_shift {cap}: "
-          + ("none skipped" if cap is None else f"{np.mean(s > cap):.3f} of them skipped as too far"))
+    print(f"backend.decorrelate_max_shift {limit}: "
+          + ("none skipped" if limit is None else f"{np.mean(s > limit):.3f} of them skipped as too far"))
 
 
 if __name__ == "__main__":

@@ -309,14 +309,13 @@ def test_a_decorrelated_factor_far_from_its_cloud_is_skipped():
         assert bool(g.estimate()[0][0] > 0.01) is kept               # the kept factor pulls along x
 
 
-
 def test_decorrelated_measurements_do_not_count_the_odometry_twice():
     # A PF that is itself the exact Kalman filter of (odometry, fixes): feeding its posteriors as pose
     # factors counts the odometry again and shrinks the covariance below the truth; the decorrelated
     # factors reproduce the optimal (batch) covariance.
     gt = square_loop()
     deltas, odo_cov, meas, meas_cov = noisy_chain(gt, [0.02, 0.01, 0.005], 1, [0.1, 0.1, 0.03], seed=4)
-    # exact Gaussian clouds (no Monte Carlo noise): the far-factor cap would only blur the algebra under test
+    # exact Gaussian clouds (no Monte Carlo noise): skipping far factors would only blur the algebra under test
     cfg = no_gate(relinearize_threshold=1e-4, robust_kernel="none", decorrelate_max_shift=None)
     plain, decor, ref = OnlineGraph(cfg), OnlineGraph(cfg), BatchGraph(cfg)
     p0 = np.diag([0.05, 0.05, 0.02]) ** 2
