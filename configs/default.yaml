@@ -142,6 +142,7 @@ backend:
   odometry_fallback_window: 0.0  # the constant-velocity guess's velocity: mean of the good VO steps of the last this many seconds (0 = the last good step alone, whose yaw noise a long gap multiplies)
   gate_chi2: 16.27  # Mahalanobis gate on pose factors against the prediction (chi2, 3 dof; 16.27 = 99.9 %); null = no gate
   gate_reset_after: 30  # after this many gated pose factors in a row that agree with each other, accept them without the robust kernel until one passes the gate (the graph is lost)
+  gate_reset_max_sigmas: 30.0  # ... unless they lie further than this many sigmas from the graph's prediction (Mahalanobis distance, as the gate's): then the PF is taken to be lost and is pulled back to the graph; null = no limit
   relinearize_threshold: 0.01  # iSAM2 relinearisation threshold (tangent units)
   relinearize_skip: 1  # iSAM2: check relinearisation every this many updates
   batch_max_iterations: 100  # offline Levenberg-Marquardt iteration limit

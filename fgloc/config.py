@@ -288,6 +288,10 @@ class BackendConfig(Section):
     gate_reset_after: int = Field(
         30, ge=1, description="after this many gated pose factors in a row that agree with each other, accept "
                               "them without the robust kernel until one passes the gate (the graph is lost)")
+    gate_reset_max_sigmas: float | None = Field(
+        30.0, gt=0, description="... unless they lie further than this many sigmas from the graph's prediction "
+        "(Mahalanobis distance, as the gate's): then the PF is taken to be lost and is pulled back to the "
+        "graph; null = no limit")
     relinearize_threshold: float = Field(0.01, gt=0, description="iSAM2 relinearisation threshold (tangent units)")
     relinearize_skip: int = Field(1, ge=1, description="iSAM2: check relinearisation every this many updates")
     batch_max_iterations: int = Field(100, ge=1, description="offline Levenberg-Marquardt iteration limit")

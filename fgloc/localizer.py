@@ -73,6 +73,7 @@ class Health(NamedTuple):
     gated: int        # PF poses the back end's gate refused
     restarts: int     # back-end solver restarts (an ill-posed window)
     far: int          # decorrelated PF factors the back end skipped as too far from their cloud
+    filter_lost: bool  # the back end takes the PF to be lost (consistently where the graph cannot be)
 
 
 class StageTimer:
@@ -256,7 +257,8 @@ class Localizer:
     def _health(self) -> Health:
         """Counters whose change this frame is an event."""
         return Health(self.pf.n_challenges, self.pf.n_recoveries, getattr(self.backend, "n_gated", 0),
-                      getattr(self.backend, "n_restarts", 0), getattr(self.backend, "n_far", 0))
+                      getattr(self.backend, "n_restarts", 0), getattr(self.backend, "n_far", 0),
+                      getattr(self.backend, "filter_lost", False))
 
     def _health_events(self, t: float, before: Health, pf_est: PfEstimate, no_paint: bool) -> list[str]:
         """What the measurement side says this frame about the map: no paint in view for a while, the
@@ -283,6 +285,10 @@ class Localizer:
                           "(the window's factors dropped)")
         if now.recoveries > before.recoveries:
             events.append("particle filter relocalised: the search along the routes matched better")
+        if now.filter_lost and not before.filter_lost:
+            events.append(f"PF consistently {np.hypot(*(pf_est.pose[:2] - self.backend.estimate()[0][:2])):.1f} m "
+                          "from the back end's estimate, further than its uncertainty allows "
+                          "(backend.gate_reset_max_sigmas): the PF is taken to be lost and pulled back")
         if now.gated > before.gated:
             self._gated_run += 1
             if self._gated_run % self.config.monitor.gated_run == 0:
@@ -333,9 +339,10 @@ class Localizer:
             self.pf.predict(delta, delta_cov, dt=step.dt if ok else t - t_prev)
 
     def _pf_in_trouble(self, pf_est: PfEstimate, cov: np.ndarray) -> bool:
-        """Feed the back end's estimate back only when the cloud is multimodal or much wider than the
-        back end's marginal: recentring every frame would feed the PF's own information back into it."""
+        """Feed the back end's estimate back only when the cloud is multimodal, much wider than the
+        back end's marginal, or taken by the back end to be lost: recentring every frame would feed the
+        PF's own information back into it."""
         if self.config.pf.recenter_fraction <= 0:
             return False
         wide = np.trace(pf_est.cov[:2, :2]) > 4.0 * np.trace(cov[:2, :2]) + 0.01
-        return bool(pf_est.multimodal or wide)
+        return bool(pf_est.multimodal or wide or getattr(self.backend, "filter_lost", False))

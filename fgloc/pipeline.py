@@ -10,6 +10,7 @@ import signal
 import time
 from collections import Counter
 from contextlib import contextmanager
+from dataclasses import asdict, is_dataclass
 from pathlib import Path
 
 import numpy as np
@@ -185,6 +186,8 @@ def localize_recording(rec: Recording, cfg: PipelineConfig, out: Path, backend: 
         if smooth:  # scored first, so that the metrics.* files left describe the smoothed trajectory
             summary["online_metrics"] = evaluate_into(out, rec, lane_map, eval_kw, name="online")
         summary["metrics"] = evaluate_into(out, rec, lane_map, eval_kw, plots=plots)
+    if is_dataclass(getattr(loc.backend, "stats", None)):  # the graph's pose-factor bookkeeping (BackendStats)
+        summary["backend_stats"] = asdict(loc.backend.stats)
     if hasattr(loc.backend, "latency_ms") and loc.backend.latency_ms:
         lat = np.array(loc.backend.latency_ms)
         summary["backend_latency_ms"] = {"mean": float(lat.mean()), "max": float(lat.max())}

@@ -164,19 +164,35 @@ def test_wrong_pf_factor_is_downweighted_by_the_robust_kernel():
     assert _outlier_run(robust=False) > 0.5                   # m: a Gaussian factor drags the trajectory
 
 
-def test_gate_rejects_a_5m_fix_and_resets_after_persistent_disagreement():
-    cfg = BackendConfig(gate_reset_after=3)
-    g = OnlineGraph(cfg)
+def _persistent_offset(offset: float, **cfg):
+    """A graph whose filter sits ``offset`` m to the left for 24 steps: (accepted per step, graph, last pose)."""
+    g = OnlineGraph(BackendConfig(gate_reset_after=3, **cfg))
     g.add_prior(0.0, [0.0, 0.0, 0.0], np.diag([0.05, 0.05, 0.02]) ** 2)
     odo_cov = np.diag([0.01, 0.005, 0.004]) ** 2
     accepted = []
     for i in range(1, 25):
         g.add_odometry(i * DT, [0.3, 0.0, 0.0], odo_cov)
-        accepted.append(g.add_measurement(i * DT, [0.3 * i, 5.0, 0.0], np.diag([0.05, 0.05, 0.01]) ** 2))
+        accepted.append(g.add_measurement(i * DT, [0.3 * i, offset, 0.0], np.diag([0.05, 0.05, 0.01]) ** 2))
         pose, _ = g.estimate()
+    return accepted, g, pose
+
+
+def test_gate_rejects_a_2m_fix_and_resets_after_persistent_disagreement():
+    accepted, g, pose = _persistent_offset(2.0)  # 18 sigmas of gate covariance off
     assert accepted == [False] * 3 + [True] * 21
-    assert g.stats.gated == 3 and g.stats.gate_forced >= 1
-    assert 4.5 < pose[1] < 5.1  # m: the graph followed the persistent filter 90 % of the way
+    assert g.stats.gated == 3 and g.stats.gate_forced >= 1 and not g.filter_lost
+    assert 1.75 < pose[1] < 2.05  # m: the graph followed the persistent filter ~90 % of the way
+
+
+def test_gate_reset_refuses_a_filter_further_off_than_the_graph_can_be():
+    """5 m is 45 sigmas of the gate's covariance: beyond ``gate_reset_max_sigmas`` (30) the graph cannot be the
+    one lost (a PF relocalised onto a look-alike); the filter is flagged lost and the graph dead-reckons."""
+    accepted, g, pose = _persistent_offset(5.0)
+    assert not any(accepted) and g.filter_lost
+    assert g.stats.gated == 24 and g.stats.implausible == 21 and g.stats.gate_forced == 0
+    assert np.linalg.norm(pose[:2] - [0.3 * 24, 0.0]) < 1e-6    # pure dead reckoning
+    accepted, g, pose = _persistent_offset(5.0, gate_reset_max_sigmas=None)  # the limit is what refuses it
+    assert accepted == [False] * 3 + [True] * 21 and 4.5 < pose[1] < 5.1
 
 
 def test_multimodal_and_non_key_measurements_add_no_factor():

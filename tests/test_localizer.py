@@ -302,3 +302,33 @@ def test_after_unfused_updates_the_posterior_is_fused_not_decorrelated(sim_clip)
             expect_prior, n_unfused = False, n_unfused + 1
     assert n_unfused and not all(p for _, p in calls), "the spell must be followed by unfused updates"
     assert sum(p for _, p in calls) > len(calls) // 2
+
+
+def test_a_pf_gone_to_a_look_alike_is_pulled_back_not_followed(sim_clip):
+    """The particle cloud moved 4 m along the straight at frame 20 (a relocalisation onto a look-alike: the
+    same lines) while the graph is right. The gate refuses its poses; after ``backend.gate_reset_after`` of
+    them in a row the reset ("the filter is consistently elsewhere") must not force them in from further than
+    ``backend.gate_reset_max_sigmas``: the PF is taken to be lost, recentred on the graph, and comes back.
+    Without the limit the graph follows it."""
+    rec = read_recording(sim_clip)
+
+    def run(limit):
+        cfg = load_config(None, ["backend.gate_reset_after=5", f"backend.gate_reset_max_sigmas={limit}"])
+        loc = Localizer(cfg, rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma)
+        graph, pf, events = [], [], []
+        for i, f in enumerate(rec.frames()):
+            if i == 20:
+                loc.pf.poses[:, 1] += 4.0  # the clip drives north here
+            est = loc.process(f.image, f.t)
+            gt = rec.groundtruth.poses[np.argmin(np.abs(rec.groundtruth.t - f.t))]
+            graph.append(np.hypot(*(est.pose[:2] - gt[:2])))
+            pf.append(np.hypot(*(est.pf.pose[:2] - gt[:2])))
+            events += [(i, e) for e in est.events if e.startswith("PF consistently")]
+        return np.array(graph), np.array(pf), events, loc.backend.stats
+
+    graph, pf, events, stats = run(30)
+    assert pf[20] > 3.5 and graph.max() < 0.3 and stats.gate_forced == 0
+    assert len(events) == 1 and 20 < events[0][0] < 40, events
+    assert pf[events[0][0] + 5:].max() < 0.3, "the PF was not pulled back"
+    graph, pf, events, stats = run("null")
+    assert not events and stats.gate_forced > 0 and graph.max() > 1.0, "without the limit the graph follows"

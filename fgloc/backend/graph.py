@@ -190,6 +190,7 @@ class BackendStats:
     far: int = 0               # skipped: decorrelated factor more than decorrelate_max_shift from its cloud
     gated: int = 0             # skipped: Mahalanobis gate
     gate_forced: int = 0       # outside the gate, accepted without kernel after gate_reset_after rejections
+    implausible: int = 0       # gated (counted in gated too) after gate_reset_after, but too far to force in
     failed_odometry: int = 0   # steps replaced by the constant-velocity fallback
 
 
@@ -218,6 +219,7 @@ class GraphBackend:
         self._last_delta = np.zeros(3)
         self._gated_in_row = 0   # consecutive gated measurements that agree with each other ...
         self._alt = None         # ... fused into this alternative (pose, cov), moved along by the odometry
+        self.filter_lost = False  # the last measurement: consistently elsewhere, beyond gate_reset_max_sigmas
         self._wheel, self._wheel_cov, self._wheel_key = np.zeros(3), np.zeros((3, 3)), 0
 
     # ------------------------------------------------------------------ interface
@@ -299,7 +301,9 @@ class GraphBackend:
         in a row also agree with each other (moved along by the odometry, same gate), the filter is
         consistently somewhere else and the graph is taken to be the one lost: measurements are then added
         without the robust kernel until one passes the gate again. A filter that jumps around never
-        forces its way in.
+        forces its way in, nor one further than ``gate_reset_max_sigmas`` from the prediction (a graph may be
+        overconfident, not by a factor of hundreds: the PF relocalised onto a look-alike), which sets
+        ``filter_lost`` until a measurement is added or comes from elsewhere.
         """
         t = float(t)
         self.stats.measurements += 1
@@ -323,8 +327,9 @@ class GraphBackend:
             pose, meas_cov = z[0], floor_cov(z[1], self.factors.measurement_floor)
         else:
             pose, meas_cov = np.asarray(pose, float), self.factors.measurement_cov(cov)
-        gate = self.cfg.gate_chi2
-        if gate is not None and mahalanobis2(pose, meas_cov, self._pred, self._pred_cov) > gate:
+        gate, self.filter_lost = self.cfg.gate_chi2, False
+        m2 = mahalanobis2(pose, meas_cov, self._pred, self._pred_cov) if gate is not None else 0.0
+        if gate is not None and m2 > gate:
             if self._alt is not None and mahalanobis2(pose, meas_cov, *self._alt) <= gate:
                 self._gated_in_row += 1
                 self._alt = kalman_fuse(*self._alt, pose, meas_cov)
@@ -332,6 +337,12 @@ class GraphBackend:
                 self._gated_in_row, self._alt = 1, (pose.copy(), meas_cov.copy())
             if self._gated_in_row <= self.cfg.gate_reset_after:
                 self.stats.gated += 1
+                return False
+            limit = self.cfg.gate_reset_max_sigmas
+            if limit is not None and m2 > limit ** 2:  # further than the graph can be off: the PF is lost
+                self.stats.gated += 1
+                self.stats.implausible += 1
+                self.filter_lost = True
                 return False
             self.stats.gate_forced += 1  # until one passes the gate again: the graph is the one lost
             robust = False

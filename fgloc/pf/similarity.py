@@ -47,6 +47,13 @@ class HogSimilarity:
         return 0.5 * np.sum((d - obs) ** 2 / (d + obs + 1e-9), axis=-1)
 
 
+def truncated_distance(free: np.ndarray, pixel_m: float, truncate_m: float) -> np.ndarray:
+    """float32 distance (m) from each pixel to the nearest pixel that is not ``free`` (paint), truncated at
+    ``truncate_m`` and divided by it: in [0, 1], 0 on paint."""
+    dt = distance_transform_edt(free).astype(np.float32) * pixel_m
+    return (np.minimum(dt, truncate_m) / truncate_m).astype(np.float32)
+
+
 class ChamferSimilarity:
     """``pixel_m`` = view pixel size (m), ``truncate_m`` = distance at which a miss stops costing more,
     ``paint_level`` = share of the brightest observed value that counts as paint."""
@@ -63,8 +70,7 @@ class ChamferSimilarity:
         # to call on the same image (OpenCV 5.1), which a long real run amplified into run-to-run differences
         if no_paint.all():  # no paint observed: every view's paint misses by the truncation distance
             return np.ones(observed.size, np.float32)
-        dt = distance_transform_edt(no_paint).astype(np.float32) * self.pixel_m
-        return (np.minimum(dt, self.truncate_m) / self.truncate_m).astype(np.float32).ravel()
+        return truncated_distance(no_paint, self.pixel_m, self.truncate_m).ravel()
 
     def distance(self, dt: np.ndarray, views: np.ndarray) -> np.ndarray:
         return self.pooled(*self.cost(dt, views))
@@ -93,8 +99,7 @@ class LikelihoodField:
     """
 
     def __init__(self, lane_map, truncate_m: float):
-        dt = distance_transform_edt(lane_map.image < 128) * lane_map.resolution
-        self.field = (np.minimum(dt, truncate_m) / truncate_m).astype(np.float32)
+        self.field = truncated_distance(lane_map.image < 128, lane_map.resolution, truncate_m)
         self.pixel_from_world = lane_map.world_to_pixel_matrix().astype(np.float32)  # axis-aligned
 
     def distance(self, points: np.ndarray, poses: np.ndarray) -> np.ndarray:
