@@ -32,7 +32,8 @@ HEADING_MAE_BOUND = 0.05       # rad (measured 0.033; the issue-11 target)
 LONGITUDINAL_RMSE_BOUND = 0.10  # m (measured 0.032; issue-11 target 0.15)
 MAX_ERROR_BOUND = 0.15         # m (measured 0.068; the issue-11 "always within")
 CORNER_FRAMES, AFTER_CORNER_FRAME = 130, 85
-AFTER_CORNER_MAX_ERROR = 0.10  # m: frames 85-130 (measured 0.041-0.044 over odometry.seed 0-2; 0.39 with gate_reset_after 30)
+AFTER_CORNER_MAX_ERROR = 0.10  # m: frames 85-130 (measured 0.041-0.044 over odometry.seed 0-2; 0.39 with gate_reset_after
+                               # 30 before the decorrelated PF factor's guards, since which no gate reset fires on this run)
 STALL_FRAMES, AFTER_STALL_FRAME = 290, 200  # the second stall (0.92 s after frame 163), then the straight to 10.6 s
 AFTER_STALL_MAX_ERROR = 0.30  # m: frames 200-290, GT y >= 0, VO seed 4 / PF seed 5 (measured 0.20; 0.99 with the kart's
                               # pf.gap_sigma [0.5, 0.2, 0.05], whose cloud settled 0.6 m back on the straight after the stall)
@@ -140,7 +141,8 @@ def test_after_the_first_corner_the_graph_follows_the_map(corner_run):
     """After the stall three stale frames show a frame's motion each and the 0.28 m the GT drove in it arrives
     in one 22 ms stamp step (fgloc/stamps.py; the clock is off here): the estimate comes out of
     it behind, and the first corner is where the map tells. The PF snaps there; the graph must follow it
-    (``backend.gate_reset_after``) instead of gating it out while it coasts on the odometry."""
+    instead of gating it out while it coasts on the odometry (``backend.gate_reset_after`` 5 made it once;
+    since the decorrelated PF factor's guards no gate reset fires here: summary.json backend_stats.gate_forced 0)."""
     rec = read_recording(data_path("duckietown-autobot04"))
     a, err = _position_errors(corner_run, rec)
     after = a.t >= rec.timestamps[AFTER_CORNER_FRAME]
