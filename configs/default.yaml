@@ -104,6 +104,7 @@ pf:
   recenter_fraction: 0.2  # share of particles redrawn from the back end's marginal
   gap_min_s: 0.25  # a failed step this long after the previous one (frames dropped) is a gap: the cloud moves along the routes at the running speed and is re-drawn dense, s
   gap_speed_sigma: 0.1  # gap: std of the distance travelled, share of it
+  route: null  # the map route the vehicle drives (its planned route), if known: gaps are bridged and recoveries spread along it alone, and the back ends take a bridged gap's motion as their guess (it follows the road's curve and the junction's branch); null = every route
   gap_sigma: [0.5, 0.2, 0.05]  # gap: added std along the route m, across it m, of heading rad
 # The paper's Kalman fusion back end (state x, y, v, yaw, yaw rate).
 kalman:

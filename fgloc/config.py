@@ -211,6 +211,10 @@ class ParticleConfig(Section):
         0.25, gt=0, description="a failed step this long after the previous one (frames dropped) is a gap: the "
         "cloud moves along the routes at the running speed and is re-drawn dense, s")
     gap_speed_sigma: float = Field(0.1, ge=0, description="gap: std of the distance travelled, share of it")
+    route: Optional[str] = Field(
+        None, description="the map route the vehicle drives (its planned route), if known: gaps are bridged and "
+        "recoveries spread along it alone, and the back ends take a bridged gap's motion as their guess (it "
+        "follows the road's curve and the junction's branch); null = every route")
     gap_sigma: tuple[float, float, float] = Field(
         (0.5, 0.2, 0.05), description="gap: added std along the route m, across it m, of heading rad")
 

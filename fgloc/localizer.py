@@ -116,7 +116,9 @@ class MotionFallback:
         self.pending: list[tuple[float, np.ndarray, np.ndarray]] = []  # guesses since the last good step
         self.t: float | None = None               # time of the previous frame
 
-    def step(self, t: float, step: OdometryStep | None) -> tuple[np.ndarray, np.ndarray]:
+    def step(self, t: float, step: OdometryStep | None, guess: tuple | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """The motion since the previous frame and its covariance: the VO step (less the guesses it now
+        spans), or for a failed step ``guess`` (delta, cov) when given, else the constant-velocity guess."""
         dt = 0.0 if self.t is None else t - self.t
         self.t = t
         if step is not None and step.ok:
@@ -131,10 +133,13 @@ class MotionFallback:
             if not np.any(acc):
                 return step.delta, step.cov
             return between(acc, step.delta), step.cov + acc_cov
-        guess = self.velocity * dt
-        d = abs(guess[0])                         # a turn begun in the guess: heading k d, sideways k d^2 / 2
-        sigma = self.floor + self.rel * np.abs([d, d, guess[2]]) + self.curvature * np.array([0.0, d * d / 2, d])
-        cov = np.diag(sigma ** 2)
+        if guess is not None:
+            guess, cov = np.asarray(guess[0], float), np.asarray(guess[1], float)
+        else:
+            guess = self.velocity * dt
+            d = abs(guess[0])                     # a turn begun in the guess: heading k d, sideways k d^2 / 2
+            sigma = self.floor + self.rel * np.abs([d, d, guess[2]]) + self.curvature * np.array([0.0, d * d / 2, d])
+            cov = np.diag(sigma ** 2)
         self.pending.append((t, guess, cov))
         return guess, cov
 
@@ -326,17 +331,35 @@ class Localizer:
         when it failed. A gap since the particles last moved (at least ``pf.gap_min_s``: dropped frames,
         a blind spell) the particle filter bridges itself, along the map's routes."""
         t_prev = self._pf_t
-        delta, delta_cov = self._motion.step(t, step)
+        ok = step is not None and step.ok
+        gap = particles and not ok and t - t_prev >= self.config.pf.gap_min_s
+        route = self._bridge(t, t_prev) if gap else None                      # the PF bridges a gap first
+        delta, delta_cov = self._motion.step(t, step, guess=route)
         for b in self._backends():
             b.add_odometry(t, delta, delta_cov)
         if not particles:
             return
         self._pf_t = t
-        ok = step is not None and step.ok
-        if not ok and t - t_prev >= self.config.pf.gap_min_s:
-            self.pf.predict(np.zeros(3), None, dt=t - t_prev)
-        else:
+        if not gap:
             self.pf.predict(delta, delta_cov, dt=step.dt if ok else t - t_prev)
+
+    def _bridge(self, t: float, t_prev: float):
+        """Bridge a gap in the particle filter (along the map's routes). With ``pf.route`` (the one route the
+        vehicle drives) the cloud's motion over it is the back ends' guess too, with the bridge's sigmas: it
+        follows the road's curve where the constant-velocity guess goes straight. Returns that (delta, cov),
+        or None: no route given, no bridge (no speed yet), the back ends' last frame not the PF's (a blind
+        spell they dead-reckoned frame by frame), or a split cloud."""
+        before, n_gaps = self.pf.estimate(), self.pf.n_gaps
+        self.pf.predict(np.zeros(3), None, dt=t - t_prev)
+        c = self.config.pf
+        if c.route is None or self.pf.n_gaps == n_gaps or self._motion.t != t_prev:
+            return None
+        after = self.pf.estimate()
+        if before.multimodal or after.multimodal:
+            return None
+        delta = between(before.pose, after.pose)
+        sig = np.array([np.hypot(c.gap_speed_sigma * abs(delta[0]), c.gap_sigma[0]), c.gap_sigma[1], c.gap_sigma[2]])
+        return delta, np.diag(sig ** 2)
 
     def _pf_in_trouble(self, pf_est: PfEstimate, cov: np.ndarray) -> bool:
         """Feed the back end's estimate back only when the cloud is multimodal, much wider than the

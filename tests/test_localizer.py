@@ -332,3 +332,28 @@ def test_a_pf_gone_to_a_look_alike_is_pulled_back_not_followed(sim_clip):
     assert pf[events[0][0] + 5:].max() < 0.3, "the PF was not pulled back"
     graph, pf, events, stats = run("null")
     assert not events and stats.gate_forced > 0 and graph.max() > 1.0, "without the limit the graph follows"
+
+
+def test_with_the_planned_route_a_gap_at_the_junction_follows_its_branch(sim_clip, tmp_path):
+    """1 s of frames dropped 9 m into the clip, just before lap-left parts from lap-right: the back ends' constant-
+    velocity guess drives straight on and the PF's bridge splits over both branches. With ``pf.route`` lap-left
+    the bridge stays on the clip's branch and the back ends take its motion as their guess: the error after the
+    gap halves (measured 1.90 -> 0.93 m max, heading at the first frame after it -0.19 -> 0.08 rad)."""
+    from fgloc.faults import apply_faults
+    rec = read_recording(apply_faults(sim_clip, tmp_path / "gap", ["gap:s=9.0,seconds=1.0"], progress=False))
+
+    def run(sets):
+        loc = Localizer(load_config(None, sets), rec.camera, rec.load_map(), rec.start_pose, rec.start_sigma)
+        out = []
+        for f in rec.frames():
+            est = loc.process(f.image, f.t)
+            gt = rec.groundtruth.poses[np.argmin(np.abs(rec.groundtruth.t - f.t))]
+            out.append((f.t, np.hypot(*(est.pose[:2] - gt[:2])), est.pose[2] - gt[2]))
+        e = np.array(out)
+        after = np.flatnonzero(np.diff(e[:, 0]) > 0.5)[0] + 1  # the first frame after the gap
+        return e[after:, 1].max(), abs(e[after, 2])
+
+    straight_max, straight_yaw = run([])
+    route_max, route_yaw = run(["pf.route=lap-left"])
+    assert straight_max > 1.5 and straight_yaw > 0.15
+    assert route_max < 1.2 and route_yaw < 0.12

@@ -464,3 +464,38 @@ def test_observed_paint_term_keeps_to_the_filter_valid_mask_when_a_call_gives_no
     assert (~valid).any()
     mask[~valid] = 1                                              # paint where the camera sees nothing
     np.testing.assert_allclose(pf.distances(mask), pf.distances(mask, valid=valid))
+
+
+def test_a_planned_route_keeps_a_bridged_gap_on_its_branch():
+    """The shipped map's lap-left and lap-right share a lane into the first junction and part there (1.2 m apart
+    4.3 m on). A 1.07 s gap bridged from before the split: without a planned route the cloud splits over both
+    branches and its mean sits between them; with ``pf.route`` lap-left it stays on lap-left. A route the map
+    does not have is refused by name."""
+    from conftest import REPO
+
+    from fgloc.formats.maps import read_map
+    world = read_map(REPO / "maps" / "rdw-practice")
+    left = np.asarray(world.routes["lap-left"].points, float)
+    s0 = np.concatenate([[0], np.cumsum(np.linalg.norm(np.diff(left, axis=0), axis=1))])
+    s_start = s0[np.argmin(np.hypot(*(left - [81.5, 68.77]).T))]
+    v = 5.4 / 1.07                                                    # m/s: 5.4 m in the gap
+    start = drive(left, 1, s0=s_start)[0]
+    end = drive(left, 1, s0=s_start + 3 * v / 30 + 5.4)[0]             # after 3 frames and the gap
+
+    def bridged(route):
+        pf = ParticleFilter(ParticleConfig(n_init=2000, n_particles=200, route=route), world, GRID, seed=1)
+        pf.init(start, [0.02, 0.02, 0.005])
+        for _ in range(3):
+            pf.predict([v / 30, 0.0, 0.0], np.diag([1e-8, 1e-8, 1e-9]), dt=1 / 30)
+        pf.predict(np.zeros(3), None, dt=1.07)
+        assert pf.n_gaps == 1
+        return pf.estimate().pose, pf.poses
+
+    mean, poses = bridged(None)  # measured over PF seeds 1-3: 0.63-0.66 m and -0.30 rad off, 64 % beyond 0.8 m
+    assert np.hypot(*(mean[:2] - end[:2])) > 0.4 and abs(mean[2] - end[2]) > 0.2
+    assert np.mean(np.hypot(*(poses[:, :2] - end[:2]).T) > 0.8) > 0.5
+    mean, poses = bridged("lap-left")  # 1-2 cm, 0.003-0.005 rad (the rest is the bridge's 0.7 m along the route)
+    assert np.hypot(*(mean[:2] - end[:2])) < 0.1 and abs(mean[2] - end[2]) < 0.02
+    assert np.mean(np.hypot(*(poses[:, :2] - end[:2]).T) > 0.8) < 0.4
+    with pytest.raises(ValueError, match="'lap-north' is not one of the map's routes"):
+        ParticleFilter(ParticleConfig(route="lap-north"), world, GRID)

@@ -121,7 +121,12 @@ class ParticleFilter:
         self.n_gaps = 0         # gaps bridged along the routes
         self._velocity: np.ndarray | None = None  # running vehicle-frame velocity (m/s, m/s, rad/s)
         self._gap_dt: float | None = None  # length of the last bridged gap until a good step follows, s
-        self._track = _TrackSampler(lane_map)
+        routes = lane_map.routes
+        if cfg.route is not None:  # the route the vehicle drives: bridges and recoveries stay on it
+            if cfg.route not in routes:
+                raise ValueError(f"pf.route {cfg.route!r} is not one of the map's routes ({', '.join(routes) or 'none'})")
+            routes = {cfg.route: routes[cfg.route]}
+        self._track = _TrackSampler(lane_map, routes)
 
     # -- set-up ------------------------------------------------------------------------------------
     def _views_for(self, valid: np.ndarray | None, paint_class: int = -1) -> MapViews:
@@ -416,10 +421,10 @@ class _TrackSampler:
     """Poses spread along the map's driveable routes (or, without routes, on its paint, any heading), and
     poses moved along the routes (gap bridging)."""
 
-    def __init__(self, lane_map: LaneMap):
+    def __init__(self, lane_map: LaneMap, routes: dict | None = None):
         self.map = lane_map
         segs, route_of, s0, self.routes = [], [], [], []
-        for i, r in enumerate(lane_map.routes.values()):
+        for i, r in enumerate((lane_map.routes if routes is None else routes).values()):
             p = np.asarray(r.points, float)
             if r.closed:
                 p = np.vstack([p, p[:1]])
