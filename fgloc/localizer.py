@@ -349,17 +349,16 @@ class Localizer:
         follows the road's curve where the constant-velocity guess goes straight. Returns that (delta, cov),
         or None: no route given, no bridge (no speed yet), the back ends' last frame not the PF's (a blind
         spell they dead-reckoned frame by frame), or a split cloud."""
-        before, n_gaps = self.pf.estimate(), self.pf.n_gaps
+        before = self.pf.estimate() if self.config.pf.route is not None else None
+        n_gaps = self.pf.n_gaps
         self.pf.predict(np.zeros(3), None, dt=t - t_prev)
-        c = self.config.pf
-        if c.route is None or self.pf.n_gaps == n_gaps or self._motion.t != t_prev:
+        if before is None or self.pf.n_gaps == n_gaps or self._motion.t != t_prev or before.multimodal:
             return None
         after = self.pf.estimate()
-        if before.multimodal or after.multimodal:
+        if after.multimodal:
             return None
         delta = between(before.pose, after.pose)
-        sig = np.array([np.hypot(c.gap_speed_sigma * abs(delta[0]), c.gap_sigma[0]), c.gap_sigma[1], c.gap_sigma[2]])
-        return delta, np.diag(sig ** 2)
+        return delta, np.diag(self.pf.gap_sigmas(delta[0]) ** 2)
 
     def _pf_in_trouble(self, pf_est: PfEstimate, cov: np.ndarray) -> bool:
         """Feed the back end's estimate back only when the cloud is multimodal, much wider than the

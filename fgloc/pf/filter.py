@@ -186,6 +186,12 @@ class ParticleFilter:
             c = self._challenger["poses"]
             self._challenger["poses"] = compose(c, delta + self.rng.standard_normal((len(c), 3)) @ L.T)
 
+    def gap_sigmas(self, dist: float) -> np.ndarray:
+        """Std of a gap bridged over ``dist`` m: along the route (a share of the distance plus
+        ``gap_sigma``'s), across it, of heading."""
+        c = self.cfg
+        return np.array([np.hypot(c.gap_speed_sigma * abs(dist), c.gap_sigma[0]), c.gap_sigma[1], c.gap_sigma[2]])
+
     def _bridge_gap(self, dt: float) -> None:
         """Frames were dropped for ``dt`` s: draw ``n_init`` particles from the cloud and move each along
         its route (constant speed over the gap, distance std ``gap_speed_sigma`` x distance plus
@@ -194,8 +200,8 @@ class ParticleFilter:
         dist = float(self._velocity[0]) * dt
         n = self.cfg.n_init
         src = self.poses[systematic_resample(self.weights / self.weights.sum(), n, self.rng)]
-        sig = self.cfg.gap_sigma
-        ds = dist + self.rng.standard_normal(n) * np.hypot(self.cfg.gap_speed_sigma * abs(dist), sig[0])
+        sig = self.gap_sigmas(dist)
+        ds = dist + self.rng.standard_normal(n) * sig[0]
         self.poses = np.concatenate([self._track.advance(src[i:i + _CHUNK], ds[i:i + _CHUNK], self.rng)
                                      for i in range(0, n, _CHUNK)])
         off = self.rng.standard_normal((n, 3)) * [0.0, sig[1], sig[2]]
